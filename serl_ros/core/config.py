@@ -1,0 +1,312 @@
+"""Every parameter of a run, typed and validated in one place.
+
+The same names are used by `serl-train --set name=value`, by the ROS parameter files in `config/`
+(`/**: ros__parameters:`) and by the nodes' `declare_parameter` calls, so a default lives here once.
+A variant (``td3``, ``operl``, ``gerl``, ``erl_os``, ``serl_os_ef``) is a preset of three switches of the
+one generation loop, never a copy of it (see `VARIANTS`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A parameter that is unknown, of the wrong type or out of range; the message names it and the fix."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """The switches a variant sets. `operators`: 'ppo' (PPO selection), 'opm', 'go' or 'none' (no population)."""
+
+    population: bool
+    operators: str
+    experience_filter: bool
+    sampling: str  # 'mixed' (eq. 24-25) or 'uniform' (uniform over RB_rl ∪ RB_pop)
+    description: str
+
+
+VARIANTS: dict[str, Variant] = {
+    "td3": Variant(False, "none", False, "uniform", "the RL agent alone (TD3)"),
+    "operl": Variant(True, "opm", False, "uniform", "ERL with opposite-based proximal mutation only"),
+    "gerl": Variant(True, "go", False, "uniform", "ERL with the gradient optimization operator only"),
+    "erl_os": Variant(True, "ppo", False, "uniform", "PPO operator selection, no filter, uniform sampling"),
+    "serl_os_ef": Variant(True, "ppo", True, "mixed", "operator selection + experience filter + mixed sampling"),
+}
+
+
+def _p(default: Any, help: str, check: Callable[[Any], bool] | None = None, rule: str = "") -> Any:
+    """A parameter: default, one-line description, a range check and the allowed range in words."""
+    return field(default=default, metadata={"help": help, "check": check, "rule": rule})
+
+
+def _pos(x: Any) -> bool:
+    return x > 0
+
+
+def _nonneg(x: Any) -> bool:
+    return x >= 0
+
+
+def _prob(x: Any) -> bool:
+    return 0.0 <= x <= 1.0
+
+
+def _sizes(x: Any) -> bool:
+    return len(x) >= 1 and all(v > 0 for v in x)
+
+
+@dataclass(frozen=True)
+class Config:
+    """A run's parameters. Defaults are the paper's (Tables III-IV) unless a comment says otherwise."""
+
+    # --- the run
+    variant: str = _p("serl_os_ef", "algorithm variant", lambda v: v in VARIANTS, "one of " + ", ".join(VARIANTS))
+    env_id: str = _p("Hopper-v5", "gymnasium environment id (HalfCheetah/Hopper/Walker2d/Ant -v5|-v4, AntMaze_*-v5, any Box-action id)")
+    seed: int = _p(0, "random seed of the run", lambda v: 0 <= v < 2**31, "0 <= seed < 2^31")
+    total_frames: int = _p(1_000_000, "budget T in environment steps (all population, OPM and RL episodes count)", _pos, "> 0")
+    max_episode_steps: int = _p(0, "episode step limit; 0 keeps the environment's own", _nonneg, ">= 0")
+    torch_threads: int = _p(0, "torch intra-op threads; 0 = all cores", _nonneg, ">= 0")
+    # --- population (Table III)
+    population_size: int = _p(10, "N, number of actors in the population", lambda v: v >= 2, ">= 2")
+    elites: int = _p(2, "elite individuals passed unchanged (psi*N)", _nonneg, ">= 0 and < population_size")
+    eval_episodes: int = _p(1, "episodes per fitness evaluation", _pos, ">= 1")
+    # --- buffers (Table III)
+    rb_rl_size: int = _p(50_000, "capacity of RB_rl, the RL agent's buffer", _pos, "> 0")
+    rb_pop_size: int = _p(50_000, "capacity of RB_pop, the (filtered) population buffer", _pos, "> 0")
+    individual_buffer_size: int = _p(8_000, "capacity of each individual's own buffer (OPM states)", _pos, "> 0")
+    # --- TD3 (Fujimoto defaults)
+    hidden_sizes: list = _p((256, 256), "hidden layer sizes of every actor and critic", _sizes, "a non-empty list of positive ints")
+    actor_lr: float = _p(3e-4, "TD3 actor learning rate", _pos, "> 0")
+    critic_lr: float = _p(3e-4, "TD3 critic learning rate", _pos, "> 0")
+    gamma: float = _p(0.99, "discount factor", lambda v: 0.0 <= v < 1.0, "0 <= gamma < 1")
+    tau: float = _p(0.005, "target network soft-update rate", lambda v: 0.0 < v <= 1.0, "0 < tau <= 1")
+    policy_noise: float = _p(0.2, "target policy smoothing noise (x max_action)", _nonneg, ">= 0")
+    noise_clip: float = _p(0.5, "target noise clip (x max_action)", _nonneg, ">= 0")
+    policy_delay: int = _p(2, "critic updates per actor update", _pos, ">= 1")
+    batch_size: int = _p(256, "B, TD3 mini-batch size", _pos, ">= 1")
+    expl_noise: float = _p(0.1, "Gaussian exploration noise of the RL agent (x max_action)", _nonneg, ">= 0")
+    learning_starts: int = _p(10_000, "no TD3 update before this many frames", _nonneg, ">= 0")
+    updates_per_frame: float = _p(1.0, "TD3 updates per frame collected (as in PDERL)", _nonneg, ">= 0")
+    rl_episodes: int = _p(1, "RL agent episodes per iteration", _pos, ">= 1")
+    rl_eval_noiseless: bool = _p(False, "measure rl_fitness with an extra noiseless episode (counts frames)")
+    # --- dynamic mixed sampling (eq. 24-25)
+    k: float = _p(0.2, "k of m = k(1 - t/T)", _prob, "0 <= k <= 1")
+    # --- experience filter (Algorithm 1)
+    beta: float = _p(0.25, "beta, the filter's tolerance", lambda v: 0.0 < v < 1.0, "0 < beta < 1")
+    # --- opposite-based proximal mutation (eq. 21-23)
+    sigma: float = _p(0.01, "mutation magnitude: x ~ N(0, sigma^2 I)", _pos, "> 0")
+    n_m: int = _p(256, "N_M, states sampled for the sensitivity", _pos, ">= 1")
+    alpha_max: float = _p(1.5, "cap of the opposite-mutation scale alpha", _nonneg, ">= 0")
+    sensitivity_floor: float = _p(0.01, "lower clamp of the sensitivity s_e (PDERL's)", _pos, "> 0")
+    # --- gradient optimization operator
+    go_prob: float = _p(0.9, "probability that an individual gets the gradient steps", _prob, "0 <= p <= 1")
+    go_steps: int = _p(100, "actor-gradient steps through the RL critic", _nonneg, ">= 0")
+    go_lr: float = _p(3e-4, "Adam learning rate of those steps", _pos, "> 0")
+    go_batch: int = _p(256, "states per gradient step, from RB_pop ∪ RB_rl", _pos, ">= 1")
+    # --- PPO operator selector (Table IV)
+    ppo_hidden: list = _p((64, 32), "PPO actor and critic hidden sizes", _sizes, "a non-empty list of positive ints")
+    ppo_lr: float = _p(3e-4, "PPO Adam learning rate", _pos, "> 0")
+    ppo_gamma: float = _p(0.99, "PPO discount", lambda v: 0.0 <= v <= 1.0, "0 <= gamma <= 1")
+    ppo_clip: float = _p(0.2, "PPO clip range", _pos, "> 0")
+    ppo_gae_lambda: float = _p(0.95, "GAE lambda", _prob, "0 <= lambda <= 1")
+    ppo_epochs: int = _p(4, "PPO epochs per update", _pos, ">= 1")
+    ppo_minibatch: int = _p(5, "PPO minibatch size", _pos, ">= 1")
+    ppo_steps_per_update: int = _p(20, "operator decisions per PPO update", _pos, ">= 1")
+    # --- testing and checkpoints
+    test_every: int = _p(10_000, "frames between test-score measurements", _pos, "> 0")
+    test_episodes: int = _p(5, "noiseless episodes per test", _pos, ">= 1")
+    checkpoint_every: int = _p(1, "generations between checkpoints; 0 = only at the end", _nonneg, ">= 0")
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def variant_spec(self) -> Variant:
+        return VARIANTS[self.variant]
+
+    @property
+    def t_frac_denominator(self) -> int:
+        return self.total_frames
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["hidden_sizes"] = list(self.hidden_sizes)
+        d["ppo_hidden"] = list(self.ppo_hidden)
+        return d
+
+    def replace(self, **changes: Any) -> "Config":
+        return from_dict({**self.to_dict(), **changes})
+
+
+FIELDS: dict[str, dataclasses.Field] = {f.name: f for f in dataclasses.fields(Config)}
+_TYPES: dict[str, type] = {
+    f.name: (list if f.name in ("hidden_sizes", "ppo_hidden") else type(f.default)) for f in dataclasses.fields(Config)
+}
+
+
+def param_type(name: str) -> type:
+    return _TYPES[name]
+
+
+def param_help(name: str) -> str:
+    f = FIELDS[name]
+    rule = f.metadata["rule"]
+    return f.metadata["help"] + (f" ({rule})" if rule else "")
+
+
+def _coerce(name: str, value: Any) -> Any:
+    want = _TYPES[name]
+    bad = ConfigError(f"parameter '{name}': {value!r} is not a {want.__name__}; {param_help(name)}")
+    if want is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        raise bad
+    if want is int:
+        if isinstance(value, bool):
+            raise bad
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float) and math.isfinite(value) and value.is_integer():
+            return int(value)  # 2e4 from YAML or --set
+        if isinstance(value, str):
+            try:
+                parsed = yaml.safe_load(value)
+            except yaml.YAMLError:
+                raise bad from None
+            if isinstance(parsed, str):
+                raise bad
+            return _coerce(name, parsed)
+        raise bad
+    if want is float:
+        if isinstance(value, bool):
+            raise bad
+        if isinstance(value, (int, float)):
+            if not math.isfinite(float(value)):
+                raise ConfigError(f"parameter '{name}': {value!r} is not finite; {param_help(name)}")
+            return float(value)
+        if isinstance(value, str):
+            try:
+                return _coerce(name, float(value))
+            except ValueError:
+                raise bad from None
+        raise bad
+    if want is list:
+        if isinstance(value, str):
+            try:
+                value = yaml.safe_load(value)
+            except yaml.YAMLError:
+                raise bad from None
+        if isinstance(value, (list, tuple)) and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            return tuple(value)
+        raise bad
+    if want is str:
+        if isinstance(value, str):
+            return value
+        raise bad
+    raise AssertionError(name)
+
+
+def from_dict(values: dict[str, Any]) -> Config:
+    """Build and validate a Config. Unknown names, wrong types and out-of-range values raise ConfigError."""
+    unknown = sorted(set(values) - set(FIELDS))
+    if unknown:
+        import difflib
+
+        hints = []
+        for u in unknown:
+            close = difflib.get_close_matches(u, FIELDS, n=1)
+            hints.append(f"'{u}'" + (f" (did you mean '{close[0]}'?)" if close else ""))
+        raise ConfigError(
+            f"unknown parameter {', '.join(hints)}; known parameters: {', '.join(FIELDS)} "
+            "(see `serl-train --list-params`)"
+        )
+    coerced = {name: _coerce(name, v) for name, v in values.items()}
+    cfg = Config(**coerced)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: Config) -> None:
+    for name, f in FIELDS.items():
+        check = f.metadata["check"]
+        value = getattr(cfg, name)
+        if check is not None and not check(value):
+            raise ConfigError(f"parameter '{name}' = {value!r} is out of range: allowed {f.metadata['rule']}")
+    if cfg.elites >= cfg.population_size:
+        raise ConfigError(
+            f"parameter 'elites' = {cfg.elites} must be < population_size = {cfg.population_size} "
+            "(the worst individual must be free to be replaced on synchronization)"
+        )
+    if cfg.ppo_minibatch > cfg.ppo_steps_per_update:
+        raise ConfigError(
+            f"parameter 'ppo_minibatch' = {cfg.ppo_minibatch} must be <= ppo_steps_per_update = {cfg.ppo_steps_per_update}"
+        )
+    from .envs import EnvSpecError, check_env_id
+
+    try:
+        check_env_id(cfg.env_id, probe=True)  # builds it once: catches a discrete action space too
+    except EnvSpecError as e:
+        raise ConfigError(f"parameter 'env_id': {e}") from None
+
+
+# Keys that belong to the ROS node system (coordinator and friends), accepted in shared parameter files and
+# ignored by the in-process trainer, so that one YAML serves both.
+SYSTEM_KEYS = frozenset({"spawn", "workers", "sync_mode", "namespace", "run_dir", "use_sim_time"})
+
+
+def read_params_file(path: str | Path) -> dict[str, Any]:
+    """Read a ROS 2 parameters YAML (`/**:` or `<node>:` sections holding `ros__parameters`).
+
+    Sections are merged in file order, `/**` first, so a node section can override the wildcard one.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file '{path}' does not exist; pass a ROS parameters YAML such as config/default.yaml")
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError(f"config file '{path}' is not valid YAML: {e}") from None
+    if not isinstance(doc, dict) or not doc:
+        raise ConfigError(f"config file '{path}' must map node names (e.g. '/**') to {{ros__parameters: {{...}}}}")
+    sections = sorted(doc.items(), key=lambda kv: kv[0] != "/**")
+    merged: dict[str, Any] = {}
+    for node, body in sections:
+        if not isinstance(body, dict) or "ros__parameters" not in body or not isinstance(body["ros__parameters"], dict):
+            raise ConfigError(
+                f"config file '{path}': section '{node}' has no 'ros__parameters' mapping "
+                "(expected '/**:\\n  ros__parameters:\\n    name: value')"
+            )
+        merged.update(body["ros__parameters"])
+    return merged
+
+
+def parse_set(items: list[str]) -> dict[str, Any]:
+    """`--set name=value` items into a dict of strings (coerced later against the declared types)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set '{item}' is not name=value (for example --set env_id=Hopper-v5)")
+        name, value = item.split("=", 1)
+        out[name.strip()] = value.strip()
+    return out
+
+
+def load_config(path: str | Path | None, overrides: dict[str, Any] | None = None) -> tuple[Config, dict[str, Any]]:
+    """Config from an optional parameters file plus overrides. Returns (config, system keys found)."""
+    values: dict[str, Any] = read_params_file(path) if path is not None else {}
+    values.update(overrides or {})
+    system = {k: values.pop(k) for k in list(values) if k in SYSTEM_KEYS}
+    return from_dict(values), system
+
+
+def to_params_yaml(cfg: Config, extra: dict[str, Any] | None = None) -> str:
+    """The config as a ROS parameters file (what a run directory keeps as config.yaml)."""
+    params = {**cfg.to_dict(), **(extra or {})}
+    return yaml.safe_dump({"/**": {"ros__parameters": params}}, sort_keys=False)

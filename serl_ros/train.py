@@ -1,0 +1,153 @@
+"""`serl-train`: SERL-OS-EF (or any variant) in one process, writing a run directory.
+
+    serl-train                                   # the embedded default config (config/default.yaml)
+    serl-train --config config/hopper.yaml --set seed=1 --run-dir runs/hopper-s1
+    serl-train --resume runs/hopper-s1           # continue from its checkpoint
+    python -m serl_ros.train --list-params
+
+Bad parameters are refused before anything runs (exit status 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .core.config import FIELDS, VARIANTS, ConfigError, load_config, param_help, param_type, parse_set
+from .rundir import RunDir, RunDirError
+
+
+def default_config_path() -> Path:
+    """config/default.yaml: from the installed share directory, else from the source tree."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        p = Path(get_package_share_directory("serl_ros")) / "config" / "default.yaml"
+        if p.is_file():
+            return p
+    except Exception:  # no ament index (not built or not sourced): run from the source tree
+        pass
+    return Path(__file__).resolve().parents[1] / "config" / "default.yaml"
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="serl-train",
+        description="Train SERL-OS-EF or one of its variants (" + ", ".join(VARIANTS) + ") in one process.",
+    )
+    p.add_argument("--config", help="ROS 2 parameters YAML (default: the packaged config/default.yaml)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override one parameter (repeatable)")
+    p.add_argument("--run-dir", help="run directory to create (default: runs/<variant>-<env>-s<seed>-<time>)")
+    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint (only total_frames may be --set)")
+    p.add_argument("--generations", type=int, help="stop after this many generations (checkpointed; continue with --resume)")
+    p.add_argument("--list-params", action="store_true", help="print every parameter with its default and range")
+    p.add_argument("--quiet", action="store_true", help="no per-generation progress lines")
+    return p
+
+
+def _list_params() -> None:
+    from .core.config import Config
+
+    defaults = Config()
+    for name in FIELDS:
+        print(f"{name:24s} {param_type(name).__name__:5s} default={getattr(defaults, name)!r:14s} {param_help(name)}")
+
+
+def _progress(st, cfg, t0: float, frames0: int) -> str:
+    pct = 100.0 * st.frames / cfg.total_frames
+    elapsed = time.perf_counter() - t0
+    rate = (st.frames - frames0) / elapsed if elapsed > 0 else 0.0
+    eta = (cfg.total_frames - st.frames) / rate if rate > 0 else float("nan")
+
+    def f(x: float) -> str:
+        return "-" if x != x else f"{x:.1f}"
+
+    parts = [
+        f"gen {st.generation:4d}",
+        f"frames {st.frames:>8,d}/{cfg.total_frames:,d} ({pct:5.1f}%)",
+    ]
+    if st.filter_total:
+        parts.append(f"fitness best/mean/worst {f(st.fitness_best)}/{f(st.fitness_mean)}/{f(st.fitness_worst)}")
+    parts.append(f"rl {f(st.rl_fitness)}")
+    if st.test_score == st.test_score:
+        parts.append(f"TEST {st.test_score:.1f}")
+    if st.filter_total:
+        parts.append(f"filter {st.filter_accepted}/{st.filter_total}")
+        parts.append(f"ops {st.operator_sub1}/{st.operator_sub2}")
+        parts.append("synced" if st.synced else "")
+    parts.append(f"m {st.m:.3f} upd {st.updates}")
+    parts.append(f"{elapsed:6.0f}s ETA {eta:5.0f}s" if eta == eta else f"{elapsed:6.0f}s")
+    return " | ".join(p for p in parts if p)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.list_params:
+        _list_params()
+        return 0
+    try:
+        if args.generations is not None and args.generations < 1:
+            raise ConfigError("--generations must be >= 1")
+        overrides = parse_set(args.set)
+        if args.resume:
+            if args.config:
+                raise ConfigError("--resume takes its config from the run directory; drop --config")
+            extra = set(overrides) - {"total_frames"}
+            if extra:
+                raise ConfigError(f"--resume allows only --set total_frames=...; not {', '.join(sorted(extra))}")
+            run = RunDir(args.resume)
+            cfg, state = run.load_checkpoint()
+            if overrides:
+                cfg = cfg.replace(total_frames=overrides["total_frames"])
+        else:
+            cfg, _system = load_config(args.config or default_config_path(), overrides)
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            run = RunDir(args.run_dir or f"runs/{cfg.variant}-{cfg.env_id.replace('/', '_')}-s{cfg.seed}-{stamp}")
+            state = None
+            run.create(cfg)
+    except (ConfigError, RunDirError) as e:
+        print(f"serl-train: error: {e}", file=sys.stderr)
+        return 2
+
+    from .core.loop import Trainer  # heavy imports after the arguments are known to be good
+
+    trainer = Trainer(cfg)
+    if state is not None:
+        trainer.load_state_dict(state)
+        run.truncate_metrics(trainer.generation)
+        print(f"serl-train: resumed {run.path} at generation {trainer.generation}, {trainer.frames:,} frames", flush=True)
+    else:
+        print(f"serl-train: {cfg.variant} on {cfg.env_id}, seed {cfg.seed}, {cfg.total_frames:,} frames -> {run.path}", flush=True)
+    title = f"{cfg.variant} on {cfg.env_id} (seed {cfg.seed})"
+    t0, frames0 = time.perf_counter(), trainer.frames
+
+    def on_generation(st) -> None:
+        run.append_metrics(st.row())
+        last = trainer.done
+        if (cfg.checkpoint_every and st.generation % cfg.checkpoint_every == 0) or last:
+            run.save_checkpoint(cfg, trainer.state_dict())
+        if st.test_score == st.test_score or last:
+            run.plot(title)
+        if not args.quiet:
+            print(_progress(st, cfg, t0, frames0), flush=True)
+
+    try:
+        trainer.run(max_generations=args.generations, on_generation=on_generation)
+    except KeyboardInterrupt:
+        print(f"\nserl-train: interrupted; the last checkpoint is in {run.checkpoint_file} "
+              f"(continue with: serl-train --resume {run.path})", file=sys.stderr)
+        return 130
+    if not trainer.done:
+        run.save_checkpoint(cfg, trainer.state_dict())
+        run.plot(title)
+        print(f"serl-train: paused after generation {trainer.generation}; continue with: serl-train --resume {run.path}")
+        return 0
+    print(f"serl-train: done in {trainer.wall_s:.0f}s: final test score {trainer.last_test_score:.1f}; "
+          f"{run.metrics_file}, {run.plot_file}, {run.checkpoint_file}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,104 @@
+"""OPM (eq. 21-23) and the gradient optimization operator."""
+
+import math
+
+import pytest
+import torch
+from torch.func import functional_call, jacrev
+from torch.nn.utils import parameters_to_vector
+
+from serl_ros.core.operators import (
+    gradient_optimize,
+    opposite_alpha,
+    opposite_proximal_mutation,
+    safe_sensitivity,
+    sensitivity,
+)
+from serl_ros.core.td3 import make_actor, make_critic
+
+
+def _unit_actor():
+    """obs 1 → hidden 1 → act 1 with w1 = 1, b1 = 0, w2 = 1, b2 = 0, max_action 1: μ(s) = tanh(relu(s))."""
+    a = make_actor(1, 1, 1.0, (1,), seed=0)
+    with torch.no_grad():
+        lin = [m for m in a.net if isinstance(m, torch.nn.Linear)]
+        lin[0].weight.fill_(1.0), lin[0].bias.fill_(0.0), lin[1].weight.fill_(1.0), lin[1].bias.fill_(0.0)
+    return a
+
+
+def test_sensitivity_by_hand():
+    # states s = 1, 2: μ = tanh(s); 1 − tanh²(1) = 0.419974, 1 − tanh²(2) = 0.070651.
+    # ∂Σμ/∂w2 = Σ (1−tanh²(s))·s = 0.419974 + 2·0.070651 = 0.561275 ; ∂Σμ/∂b2 = 0.419974 + 0.070651 = 0.490625
+    # ∂Σμ/∂w1 = Σ (1−tanh²(s))·w2·s = 0.561275 ; ∂Σμ/∂b1 = Σ (1−tanh²(s))·w2 = 0.490625. A = 1 → s_e = |·|.
+    s_e = sensitivity(_unit_actor(), torch.tensor([[1.0], [2.0]]))
+    assert s_e.tolist() == pytest.approx([0.561275, 0.490625, 0.561275, 0.490625], abs=1e-5)
+
+
+def test_sensitivity_equals_explicit_jacobian():
+    actor = make_actor(5, 3, 2.0, (8, 6), seed=3)
+    states = torch.randn(17, 5, generator=torch.Generator().manual_seed(1))
+    names = [n for n, _ in actor.named_parameters()]
+    params = {n: p.detach() for n, p in actor.named_parameters()}
+
+    def summed_output(p):  # Σ_i μ_θ(s_i), shape (A,)
+        return functional_call(actor, p, (states,)).sum(0)
+
+    jac = jacrev(summed_output)(params)  # per parameter: (A, *shape)
+    full = torch.cat([jac[n].reshape(3, -1) for n in names], dim=1)  # (A, P)
+    expected = full.pow(2).sum(0).sqrt()
+    torch.testing.assert_close(sensitivity(actor, states), expected, rtol=1e-5, atol=1e-7)
+
+
+def test_safe_sensitivity_floor():
+    s = safe_sensitivity(torch.tensor([0.0, 1e-4, 0.5]), 0.01)
+    assert s.tolist() == pytest.approx([1.0, 0.01, 0.5])
+
+
+def test_alpha_rule():
+    assert opposite_alpha(100.0, 50.0, 1.5) == 1.5  # |100/50| = 2 → capped
+    assert opposite_alpha(30.0, -60.0, 1.5) == 0.5
+    assert opposite_alpha(30.0, 0.0, 1.5) == 1.5
+    assert opposite_alpha(-20.0, 40.0, 1.5) == 0.5
+
+
+def _opm(f_a, f_b, f_o, seed=7):
+    actor = make_actor(3, 2, 1.0, (4,), seed=1)
+    theta = parameters_to_vector(actor.parameters()).detach().clone()
+    states = torch.randn(9, 3, generator=torch.Generator().manual_seed(2))
+    scores = iter([f_b, f_o])
+    res = opposite_proximal_mutation(actor, f_a, states, lambda tag: next(scores), 0.01, 1.5, 0.01,
+                                     torch.Generator().manual_seed(seed))
+    return theta, parameters_to_vector(actor.parameters()).detach(), res, actor, states
+
+
+def test_basic_mutation_step_is_x_over_sensitivity():
+    theta, after, res, actor, states = _opm(60.0, 50.0, 10.0)
+    assert res.kept == "basic" and res.fitness == 50.0
+    x = torch.randn(theta.shape, generator=torch.Generator().manual_seed(7)) * 0.01
+    # s_e is computed at θ (before the mutation); rebuild it on a copy at θ.
+    probe = make_actor(3, 2, 1.0, (4,), seed=1)
+    s_e = safe_sensitivity(sensitivity(probe, states), 0.01)
+    torch.testing.assert_close(after - theta, x / s_e)
+
+
+def test_opposite_mutation_kept_when_better():
+    # α = |60/50| = 1.2 → θ_o = θ_b − 1.2·x/s_e = θ + (1 − 1.2)·x/s_e = θ − 0.2·x/s_e.
+    theta, after_b, _, _, _ = _opm(60.0, 50.0, 10.0)
+    theta2, after_o, res, _, _ = _opm(60.0, 50.0, 80.0)
+    assert res.kept == "opposite" and res.alpha == pytest.approx(1.2) and res.fitness == 80.0
+    torch.testing.assert_close(after_o - theta2, -0.2 * (after_b - theta), rtol=1e-4, atol=1e-7)
+
+
+def test_gradient_operator_raises_q_and_leaves_critic_alone():
+    actor = make_actor(4, 2, 1.0, (16,), seed=0)
+    critic = make_critic(4, 2, (16,), seed=1)
+    before = [p.detach().clone() for p in critic.parameters()]
+    g = torch.Generator().manual_seed(0)
+    fixed = torch.randn(64, 4, generator=g)
+    q0 = critic.q1(fixed, actor(fixed)).mean().item()
+    gradient_optimize(actor, critic, lambda n: fixed[:n], steps=50, lr=1e-2, batch=64)
+    q1 = critic.q1(fixed, actor(fixed)).mean().item()
+    assert q1 > q0 + 1e-3
+    for b, p in zip(before, critic.parameters()):
+        assert torch.equal(b, p) and p.requires_grad
+    assert math.isnan(gradient_optimize(actor, critic, lambda n: fixed[:n], steps=0, lr=1e-2, batch=8))

@@ -1,0 +1,146 @@
+"""The generation loop and `serl-train`: variants, the run directory, reproducibility, resume, bad input."""
+
+import csv
+import math
+
+import pytest
+import torch
+
+from serl_ros.core.loop import METRIC_COLUMNS, TIMING_COLUMNS
+from serl_ros.train import main
+
+TINY = [
+    "env_id=Hopper-v5", "total_frames=1500", "max_episode_steps=60", "population_size=4", "elites=1",
+    "hidden_sizes=[32,32]", "batch_size=32", "learning_starts=200", "n_m=32", "go_steps=5", "go_batch=32",
+    "test_every=500", "test_episodes=2", "ppo_steps_per_update=4", "ppo_minibatch=2",
+    "rb_rl_size=3000", "rb_pop_size=3000", "individual_buffer_size=500", "torch_threads=1",
+]
+
+
+def _args(run_dir, *extra):
+    out = []
+    for s in TINY + list(extra):
+        out += ["--set", s]
+    return out + ["--run-dir", str(run_dir), "--quiet"]
+
+
+def _rows(run_dir):
+    with open(run_dir / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _algorithmic(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ref") / "run"
+    assert main(_args(d, "variant=serl_os_ef", "seed=3")) == 0
+    return d
+
+
+def test_run_directory_contents(reference_run):
+    rows = _rows(reference_run)
+    assert list(rows[0].keys()) == METRIC_COLUMNS
+    assert int(rows[-1]["frames"]) >= 1500 and int(rows[-2]["frames"]) < 1500
+    assert rows[-1]["test_score"] != ""  # the last generation always tests
+    for r in rows:
+        assert int(r["filter_accepted"]) <= int(r["filter_total"])
+        assert r["operator_sub1"] in ("opm", "go") and r["operator_sub2"] in ("opm", "go")
+        # eq. 25 with k = 0.2 at the frames reached before training: m ∈ [0, 0.2]
+        assert 0.0 <= float(r["m"]) <= 0.2
+    assert sum(int(r["updates"]) for r in rows) > 0
+    assert (reference_run / "learning_curve.png").stat().st_size > 1000
+    ckpt = torch.load(reference_run / "checkpoint.pt", weights_only=True)
+    assert ckpt["format"] == "serl_ros-checkpoint" and ckpt["trainer"]["frames"] == int(rows[-1]["frames"])
+    assert "variant: serl_os_ef" in (reference_run / "config.yaml").read_text()
+
+
+def test_same_seed_same_metrics(reference_run, tmp_path):
+    d = tmp_path / "again"
+    assert main(_args(d, "variant=serl_os_ef", "seed=3")) == 0
+    assert _algorithmic(_rows(d)) == _algorithmic(_rows(reference_run))
+
+
+def test_resume_matches_uninterrupted(reference_run, tmp_path):
+    d = tmp_path / "split"
+    assert main(_args(d, "variant=serl_os_ef", "seed=3") + ["--generations", "3"]) == 0
+    assert len(_rows(d)) == 3
+    assert main(["--resume", str(d), "--quiet"]) == 0
+    assert _algorithmic(_rows(d)) == _algorithmic(_rows(reference_run))
+    a = torch.load(d / "checkpoint.pt", weights_only=True)["trainer"]
+    b = torch.load(reference_run / "checkpoint.pt", weights_only=True)["trainer"]
+    for x, y in zip(a["td3"]["actor"].values(), b["td3"]["actor"].values()):
+        assert torch.equal(x, y)
+    for pa, pb in zip(a["population"], b["population"]):
+        for x, y in zip(pa.values(), pb.values()):
+            assert torch.equal(x, y)
+
+
+@pytest.mark.parametrize("variant", ["td3", "operl", "gerl", "erl_os"])
+def test_variants_are_configurations_of_one_loop(variant, tmp_path):
+    d = tmp_path / variant
+    assert main(_args(d, f"variant={variant}", "total_frames=700")) == 0
+    rows = _rows(d)
+    if variant == "td3":
+        assert all(r["fitness_best"] == "" and r["filter_total"] == "0" for r in rows)
+        assert all(r["operator_sub1"] == "" for r in rows)
+    else:
+        # without the filter every population trajectory is admitted
+        assert all(r["filter_accepted"] == r["filter_total"] != "0" for r in rows)
+    if variant == "operl":
+        assert {(r["operator_sub1"], r["operator_sub2"]) for r in rows} == {("opm", "opm")}
+    if variant == "gerl":
+        assert {(r["operator_sub1"], r["operator_sub2"]) for r in rows} == {("go", "go")}
+
+
+def test_filter_rejects_trajectories_of_poor_individuals(reference_run):
+    rows = _rows(reference_run)
+    assert sum(int(r["filter_total"]) - int(r["filter_accepted"]) for r in rows) > 0
+
+
+@pytest.mark.parametrize(
+    "setting, words",
+    [
+        ("beta=1.5", ["beta", "0 < beta < 1"]),
+        ("beta=0", ["beta"]),
+        ("k=-0.1", ["'k'", "0 <= k <= 1"]),
+        ("population_size=1", ["population_size", ">= 2"]),
+        ("variant=pdrl", ["variant", "serl_os_ef"]),
+        ("betta=0.3", ["unknown parameter", "did you mean 'beta'"]),
+        ("seed=abc", ["seed", "int"]),
+        ("env_id=NoSuchEnv-v0", ["env_id", "NoSuchEnv-v0", "Hopper-v5"]),
+        ("env_id=CartPole-v1", ["env_id", "Box"]),
+        ("elites=4", ["elites", "population_size"]),
+        ("sigma=nan", ["sigma"]),
+    ],
+)
+def test_bad_parameters_are_refused_before_running(setting, words, tmp_path, capsys):
+    d = tmp_path / "bad"
+    assert main(_args(d, setting)) == 2
+    err = capsys.readouterr().err
+    for w in words:
+        assert w in err, (w, err)
+    assert not d.exists()
+
+
+def test_missing_config_file(tmp_path, capsys):
+    assert main(["--config", str(tmp_path / "nope.yaml")]) == 2
+    assert "nope.yaml" in capsys.readouterr().err
+
+
+def test_resume_refuses_a_bad_checkpoint(tmp_path, capsys):
+    d = tmp_path / "corrupt"
+    d.mkdir()
+    (d / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    assert main(["--resume", str(d)]) == 2
+    assert "corrupt" in capsys.readouterr().err
+    assert (d / "checkpoint.pt").read_bytes() == b"not a checkpoint"
+
+
+def test_existing_run_directory_is_not_overwritten(reference_run, capsys):
+    before = (reference_run / "metrics.csv").read_text()
+    assert main(_args(reference_run)) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert (reference_run / "metrics.csv").read_text() == before
