@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 
 from .core.config import FIELDS, VARIANTS, ConfigError, load_config, param_help, param_type, parse_set
-from .rundir import RunDir, RunDirError
 
 
 def default_config_path() -> Path:
@@ -59,7 +58,7 @@ def _progress(st, cfg, t0: float, frames0: int) -> str:
     pct = 100.0 * st.frames / cfg.total_frames
     elapsed = time.perf_counter() - t0
     rate = (st.frames - frames0) / elapsed if elapsed > 0 else 0.0
-    eta = (cfg.total_frames - st.frames) / rate if rate > 0 else float("nan")
+    eta = max(cfg.total_frames - st.frames, 0) / rate if rate > 0 else float("nan")
 
     def f(x: float) -> str:
         return "-" if x != x else f"{x:.1f}"
@@ -87,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.list_params:
         _list_params()
         return 0
+    from .rundir import RunDir, RunDirError  # torch: only once the arguments parsed
+
     try:
         if args.generations is not None and args.generations < 1:
             raise ConfigError("--generations must be >= 1")

@@ -1,0 +1,230 @@
+"""Replay buffers and dynamic mixed sampling (paper Section III-E, eq. 24-25).
+
+SERL-OS-EF keeps the RL agent's transitions (RB_rl, 50,000) apart from the filtered population
+transitions (RB_pop, 50,000); every individual also has its own small buffer (8,000) whose states feed
+OPM's sensitivity (eq. 21). All of them are ``ReplayBuffer`` rings.
+
+A TD3 batch of B transitions is mixed (eq. 24) as round_half_up(m*B) from RB_rl and the rest from RB_pop,
+with m = k * (1 - t/T) (eq. 25, t/T on frames). Variants without mixed sampling draw uniformly from the
+union RB_rl ∪ RB_pop (``sample_union``).
+
+Conventions: ``done`` is ``terminated`` (1 stops bootstrapping); a time-limit truncation is stored as 0.
+This module never imports rclpy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+__all__ = ["Batch", "ReplayBuffer", "mixing_ratio", "mixed_counts", "sample_mixed", "sample_union"]
+
+_FIELDS = ("obs", "act", "rew", "next_obs", "done")
+
+
+@dataclass
+class Batch:
+    """A batch of B transitions: obs/next_obs (B, obs_dim), act (B, act_dim), rew/done (B,), float32."""
+
+    obs: torch.Tensor
+    act: torch.Tensor
+    rew: torch.Tensor
+    next_obs: torch.Tensor
+    done: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.rew.shape[0])
+
+    @staticmethod
+    def cat(a: "Batch", b: "Batch") -> "Batch":
+        """``a`` followed by ``b``."""
+        return Batch(*(torch.cat((getattr(a, f), getattr(b, f)), 0) for f in _FIELDS))
+
+
+def _as_f32(x, name: str) -> torch.Tensor:
+    if isinstance(x, torch.Tensor):
+        return x.detach().to(dtype=torch.float32, device="cpu")
+    try:
+        return torch.from_numpy(np.asarray(x, dtype=np.float32))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"ReplayBuffer.add: field '{name}' is not numeric: {e}") from None
+
+
+class ReplayBuffer:
+    """A ring of transitions in preallocated float32 tensors.
+
+    Attributes: capacity, obs_dim, act_dim, size (number held, also ``len(buf)``), ptr (next write slot).
+    Storage: obs/next_obs (capacity, obs_dim), act (capacity, act_dim), rew/done (capacity,).
+    """
+
+    def __init__(self, capacity: int, obs_dim: int, act_dim: int):
+        if capacity < 1 or obs_dim < 1 or act_dim < 1:
+            raise ValueError(f"capacity, obs_dim, act_dim must be >= 1, got {capacity}, {obs_dim}, {act_dim}")
+        self.capacity, self.obs_dim, self.act_dim = int(capacity), int(obs_dim), int(act_dim)
+        self.obs = torch.zeros(self.capacity, self.obs_dim)
+        self.act = torch.zeros(self.capacity, self.act_dim)
+        self.rew = torch.zeros(self.capacity)
+        self.next_obs = torch.zeros(self.capacity, self.obs_dim)
+        self.done = torch.zeros(self.capacity)
+        self.size = 0
+        self.ptr = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    # ------------------------------------------------------------------ insert
+    def _validate(self, obs, act, rew, next_obs, done) -> tuple[torch.Tensor, ...]:
+        t = {f: _as_f32(x, f) for f, x in zip(_FIELDS, (obs, act, rew, next_obs, done))}
+        if t["obs"].ndim == 1:  # a single transition
+            t = {f: x.reshape(1, -1) if f in ("obs", "act", "next_obs") else x.reshape(1) for f, x in t.items()}
+        n = t["obs"].shape[0] if t["obs"].ndim == 2 else -1
+        for f in ("rew", "done"):  # (n,) or (n, 1)
+            if t[f].ndim == 2 and t[f].shape[1] == 1:
+                t[f] = t[f].reshape(-1)
+        want = {"obs": (n, self.obs_dim), "act": (n, self.act_dim), "rew": (n,),
+                "next_obs": (n, self.obs_dim), "done": (n,)}
+        for f in _FIELDS:
+            if n < 0 or tuple(t[f].shape) != want[f]:
+                raise ValueError(f"ReplayBuffer.add: field '{f}' has shape {tuple(t[f].shape)}, "
+                                 f"expected {('n', *want[f][1:]) if n < 0 else want[f]}")
+            if not bool(torch.isfinite(t[f]).all()):
+                raise ValueError(f"ReplayBuffer.add: field '{f}' holds non-finite values (NaN or inf)")
+        if not bool(((t["done"] == 0) | (t["done"] == 1)).all()):
+            raise ValueError("ReplayBuffer.add: field 'done' must be 0 or 1 (terminated)")
+        return tuple(t[f] for f in _FIELDS)
+
+    def add(self, obs, act, rew, next_obs, done) -> None:
+        """Append n transitions (numpy or torch; obs (n, obs_dim), act (n, act_dim), rew/done (n,)).
+
+        A whole trajectory goes in one call. The ring overwrites the oldest entries; with n > capacity only
+        the last ``capacity`` transitions are kept (as if inserted one by one). Everything is validated
+        before anything is written: a ValueError (naming the field) leaves the buffer unchanged.
+        """
+        data = self._validate(obs, act, rew, next_obs, done)
+        n = data[0].shape[0]
+        if n == 0:
+            return
+        C = self.capacity
+        start, m = self.ptr, n
+        if n > C:  # only the last C survive; they land where sequential inserts would have put them
+            data = tuple(x[n - C:] for x in data)
+            start, m = (self.ptr + n - C) % C, C
+        first = min(m, C - start)
+        for f, x in zip(_FIELDS, data):
+            store = getattr(self, f)
+            store[start:start + first] = x[:first]
+            if m > first:
+                store[:m - first] = x[first:]
+        self.ptr = (start + m) % C
+        self.size = min(self.size + n, C)
+
+    # ------------------------------------------------------------------ sample
+    def gather(self, idx: torch.Tensor) -> Batch:
+        """The transitions at storage indices ``idx`` (int64, each in [0, size)), as copies."""
+        return Batch(self.obs[idx], self.act[idx], self.rew[idx], self.next_obs[idx], self.done[idx])
+
+    def sample(self, n: int, generator: torch.Generator) -> Batch:
+        """n transitions uniformly with replacement."""
+        if self.size == 0:
+            raise ValueError("ReplayBuffer.sample: the buffer is empty")
+        return self.gather(torch.randint(0, self.size, (n,), generator=generator))
+
+    def sample_obs(self, n: int, generator: torch.Generator) -> torch.Tensor:
+        """n states (n, obs_dim) without replacement, for OPM's sensitivity (eq. 21).
+
+        If the buffer holds fewer than n, all held states are returned in storage order.
+        """
+        if self.size <= n:
+            return self.obs[:self.size].clone()
+        return self.obs[torch.randperm(self.size, generator=generator)[:n]]
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        """The filled part of the ring (rows [0, size)) plus ptr; tensors and ints only (weights_only-safe)."""
+        s = self.size
+        d = {"capacity": self.capacity, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
+             "size": s, "ptr": self.ptr}
+        d.update({f: getattr(self, f)[:s].clone() for f in _FIELDS})
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        """Inverse of ``state_dict``. Raises ValueError if dimensions, capacity or shapes disagree."""
+        mine = (self.capacity, self.obs_dim, self.act_dim)
+        theirs = (d.get("capacity"), d.get("obs_dim"), d.get("act_dim"))
+        if mine != theirs:
+            raise ValueError(f"ReplayBuffer state (capacity, obs_dim, act_dim) = {theirs} does not match {mine}")
+        s, p = int(d["size"]), int(d["ptr"])
+        if not (0 <= s <= self.capacity) or not (0 <= p < self.capacity) or (s < self.capacity and p != s):
+            raise ValueError(f"ReplayBuffer state has inconsistent size={s}, ptr={p} for capacity {self.capacity}")
+        want = {"obs": (s, self.obs_dim), "act": (s, self.act_dim), "rew": (s,),
+                "next_obs": (s, self.obs_dim), "done": (s,)}
+        for f in _FIELDS:
+            x = d[f]
+            if not isinstance(x, torch.Tensor) or tuple(x.shape) != want[f]:
+                got = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
+                raise ValueError(f"ReplayBuffer state field '{f}' has shape {got}, expected {want[f]}")
+        for f in _FIELDS:
+            store = getattr(self, f)
+            store.zero_()
+            store[:s] = d[f].to(torch.float32)
+        self.size, self.ptr = s, p
+
+
+# ---------------------------------------------------------------------- dynamic mixed sampling
+def mixing_ratio(k: float, t_frac: float) -> float:
+    """Eq. 25: m = k * (1 - t/T), with t/T (frames so far / total frames) clipped to [0, 1]."""
+    return k * (1.0 - min(max(float(t_frac), 0.0), 1.0))
+
+
+def mixed_counts(m: float, batch: int, n_rl: int, n_pop: int) -> tuple[int, int]:
+    """Eq. 24 as counts: (from RB_rl, from RB_pop) = (floor(m*B + 0.5), B - that), round half up.
+
+    Fallbacks (ALGORITHM.md step 3): while RB_pop holds fewer than B transitions the whole batch comes
+    from RB_rl, i.e. (B, 0); otherwise, while RB_rl holds fewer than B, (0, B). If neither holds B the
+    caller should not train yet: ValueError.
+    """
+    if not 0.0 <= m <= 1.0:
+        raise ValueError(f"mixing ratio m must be in [0, 1], got {m}")
+    if n_rl < batch and n_pop < batch:
+        raise ValueError(f"neither buffer holds a batch of {batch} (RB_rl {n_rl}, RB_pop {n_pop}): do not train yet")
+    if n_pop < batch:
+        return batch, 0
+    if n_rl < batch:
+        return 0, batch
+    k_rl = min(int(math.floor(m * batch + 0.5)), batch)
+    return k_rl, batch - k_rl
+
+
+def sample_mixed(rb_rl: ReplayBuffer, rb_pop: ReplayBuffer, batch: int, m: float,
+                 generator: torch.Generator) -> tuple[Batch, int]:
+    """A mixed batch (eq. 24): the RB_rl part first, then the RB_pop part; returns (batch, number from RB_rl)."""
+    n_rl, n_pop = mixed_counts(m, batch, len(rb_rl), len(rb_pop))
+    if n_pop == 0:
+        return rb_rl.sample(n_rl, generator), n_rl
+    if n_rl == 0:
+        return rb_pop.sample(n_pop, generator), 0
+    return Batch.cat(rb_rl.sample(n_rl, generator), rb_pop.sample(n_pop, generator)), n_rl
+
+
+def sample_union(rb_rl: ReplayBuffer, rb_pop: ReplayBuffer, batch: int,
+                 generator: torch.Generator) -> tuple[Batch, int]:
+    """Uniform with replacement over RB_rl ∪ RB_pop (variants without mixed sampling).
+
+    Indices are drawn in [0, n_rl + n_pop); those below n_rl address RB_rl. Either buffer may be empty.
+    Returns (batch with the RB_rl part first, number from RB_rl).
+    """
+    n_rl, n_pop = len(rb_rl), len(rb_pop)
+    if n_rl + n_pop == 0:
+        raise ValueError("sample_union: both buffers are empty")
+    idx = torch.randint(0, n_rl + n_pop, (batch,), generator=generator)
+    if n_pop == 0:
+        return rb_rl.gather(idx), batch
+    if n_rl == 0:
+        return rb_pop.gather(idx), 0
+    from_rl = idx < n_rl
+    b_rl = rb_rl.gather(idx[from_rl])
+    b_pop = rb_pop.gather(idx[~from_rl] - n_rl)
+    return Batch.cat(b_rl, b_pop), len(b_rl)

@@ -1,0 +1,244 @@
+"""TD3 (Fujimoto, van Hoof & Meger, 2018): the RL agent of SERL-OS-EF.
+
+Defaults are Fujimoto's: actor and twin critics 256-256 ReLU, Adam 3e-4, batch 256, gamma 0.99,
+tau 0.005, target policy smoothing noise 0.2 clipped at 0.5 (both times max_action), policy delay 2.
+Exploration noise (0.1 * max_action) is added by the callers that collect experience, not here.
+
+One update (``TD3.update``), with d = terminated (time-limit truncation is stored as d = 0 by callers):
+
+    a' = clip(mu'(s') + clip(eps, -c, c), -max_action, max_action),   eps ~ N(0, (sigma*max_action)^2)
+    y  = r + gamma * (1 - d) * min(Q1'(s', a'), Q2'(s', a'))
+    critic loss = MSE(Q1(s, a), y) + MSE(Q2(s, a), y)
+    every ``policy_delay``-th update:  actor loss = -mean Q1(s, mu(s));
+        theta' <- tau * theta + (1 - tau) * theta'  for actor and critics.
+
+Speed (see docs / PERF_NOTES): fused Adam (measured on this CPU: 83 us vs 253 us per critic step for
+foreach), ``zero_grad(set_to_none=True)``, soft updates with one ``torch._foreach_lerp_`` call, the actor
+loss back-propagated only into the actor's parameters (``backward(inputs=...)`` skips the critic's
+weight gradients), no ``.item()`` in the update.
+
+All randomness is explicit: network initialisation from a seed (global RNG untouched) and target
+smoothing noise from the agent's own ``torch.Generator``. This module never imports rclpy.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+__all__ = ["TD3Config", "Actor", "Critic", "make_actor", "make_critic", "TD3", "mlp", "derive_seed"]
+
+
+@dataclass
+class TD3Config:
+    """Every TD3 hyperparameter, with Fujimoto's defaults (paper Table II uses the same)."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    policy_noise: float = 0.2  # times max_action
+    noise_clip: float = 0.5  # times max_action
+    policy_delay: int = 2
+    batch_size: int = 256
+
+
+def mlp(in_dim: int, out_dim: int, hidden: Sequence[int]) -> nn.Sequential:
+    """Linear, ReLU, ..., Linear (no output activation)."""
+    layers: list[nn.Module] = []
+    d = in_dim
+    for h in hidden:
+        layers += [nn.Linear(d, h), nn.ReLU()]
+        d = h
+    layers.append(nn.Linear(d, out_dim))
+    return nn.Sequential(*layers)
+
+
+def derive_seed(seed: int, stream: int) -> int:
+    """An independent 63-bit seed for sub-stream ``stream`` of ``seed`` (numpy SeedSequence)."""
+    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFFFFFFFFFF, stream]).generate_state(1, np.uint64)[0]) >> 1
+
+
+class Actor(nn.Module):
+    """mu(s) = max_action * tanh(net(s)); obs (B, obs_dim) -> act (B, act_dim).
+
+    ``net`` is the plain nn.Sequential(Linear, ReLU, Linear, ReLU, Linear) before tanh, so its weights can
+    be exported (e.g. to numpy) for fast batch-1 rollouts.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, max_action: float, hidden: Sequence[int] = (256, 256)):
+        super().__init__()
+        self.obs_dim, self.act_dim, self.max_action = int(obs_dim), int(act_dim), float(max_action)
+        self.net = mlp(self.obs_dim, self.act_dim, tuple(hidden))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.max_action * torch.tanh(self.net(obs))
+
+
+class Critic(nn.Module):
+    """Twin critics Q1, Q2: (obs (B, obs_dim), act (B, act_dim)) -> (q1 (B, 1), q2 (B, 1))."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256)):
+        super().__init__()
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.q1_net = mlp(self.obs_dim + self.act_dim, 1, tuple(hidden))
+        self.q2_net = mlp(self.obs_dim + self.act_dim, 1, tuple(hidden))
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        sa = torch.cat((obs, act), dim=1)
+        return self.q1_net(sa), self.q2_net(sa)
+
+    def q1(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Q1 only (the actor loss and GO use it)."""
+        return self.q1_net(torch.cat((obs, act), dim=1))
+
+
+def _seeded(seed: int, build):
+    # PyTorch's default nn.Linear init, drawn from `seed`; fork_rng restores the global CPU RNG afterwards.
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return build()
+
+
+def make_actor(obs_dim: int, act_dim: int, max_action: float, hidden: Sequence[int] = (256, 256),
+               seed: int = 0) -> Actor:
+    """An Actor with PyTorch's default initialisation, deterministic in ``seed``; global RNG untouched."""
+    return _seeded(seed, lambda: Actor(obs_dim, act_dim, max_action, hidden))
+
+
+def make_critic(obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256), seed: int = 0) -> Critic:
+    """A Critic with PyTorch's default initialisation, deterministic in ``seed``; global RNG untouched."""
+    return _seeded(seed, lambda: Critic(obs_dim, act_dim, hidden))
+
+
+def _frozen_copy(m: nn.Module) -> nn.Module:
+    t = copy.deepcopy(m)
+    t.requires_grad_(False)
+    return t
+
+
+def _adam(params, lr: float) -> torch.optim.Adam:
+    # Fused Adam works on CPU in torch >= 2.4 and is ~3x faster per step here than foreach.
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, ValueError):  # pragma: no cover - older torch / unsupported device
+        return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
+class TD3:
+    """The TD3 learner. Attributes: actor, actor_target, critic, critic_target, actor_opt, critic_opt,
+    total_updates (int), generator (torch.Generator for the target smoothing noise), cfg, max_action.
+
+    Seeding: the actor is ``make_actor(..., seed=seed)`` (the same network a population member built
+    with that seed would get); the critic and the generator use seeds derived from ``seed``.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, max_action: float, cfg: TD3Config | None = None, seed: int = 0):
+        self.cfg = cfg = cfg if cfg is not None else TD3Config()
+        if cfg.policy_delay < 1:
+            raise ValueError(f"policy_delay must be >= 1, got {cfg.policy_delay}")
+        self.obs_dim, self.act_dim, self.max_action = int(obs_dim), int(act_dim), float(max_action)
+        self.seed = int(seed)
+        self.actor = make_actor(obs_dim, act_dim, max_action, cfg.hidden, seed=self.seed)
+        self.critic = make_critic(obs_dim, act_dim, cfg.hidden, seed=derive_seed(self.seed, 1))
+        self.actor_target = _frozen_copy(self.actor)
+        self.critic_target = _frozen_copy(self.critic)
+        self.actor_opt = _adam(self.actor.parameters(), cfg.actor_lr)
+        self.critic_opt = _adam(self.critic.parameters(), cfg.critic_lr)
+        self.generator = torch.Generator().manual_seed(derive_seed(self.seed, 2))
+        self.total_updates = 0
+
+        self._actor_params = list(self.actor.parameters())
+        self._critic_params = list(self.critic.parameters())
+        # Source/target lists in matching order for the single foreach lerp of the soft update.
+        self._src = self._actor_params + self._critic_params
+        self._tgt = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
+        self._noise_std = cfg.policy_noise * self.max_action
+        self._noise_clip = cfg.noise_clip * self.max_action
+        self._nan = torch.tensor(float("nan"))
+
+    # ------------------------------------------------------------------ update
+    def update(self, obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor, next_obs: torch.Tensor,
+               done: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One TD3 step on a batch: obs/next_obs (B, obs_dim), act (B, act_dim), rew/done (B,), float32.
+
+        ``done`` = terminated (1 stops bootstrapping). Returns {"critic_loss", "actor_loss"} as detached
+        0-d tensors (no device sync inside; call ``float()`` when you need numbers). ``actor_loss`` is NaN
+        on updates that are not policy steps.
+        """
+        cfg = self.cfg
+        if rew.ndim != 1 or done.shape != rew.shape:  # a (B, 1) reward would broadcast y to (B, B)
+            raise ValueError(f"rew and done must have shape (B,), got {tuple(rew.shape)} and {tuple(done.shape)}")
+        with torch.no_grad():
+            noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype)
+            if self._noise_std != 1.0:
+                noise.mul_(self._noise_std)
+            noise.clamp_(-self._noise_clip, self._noise_clip)
+            next_act = (self.actor_target(next_obs) + noise).clamp_(-self.max_action, self.max_action)
+            tq1, tq2 = self.critic_target(next_obs, next_act)
+            not_done_gamma = (1.0 - done).mul_(cfg.gamma)
+            y = torch.addcmul(rew, not_done_gamma, torch.minimum(tq1, tq2).squeeze(1)).unsqueeze(1)
+
+        q1, q2 = self.critic(obs, act)
+        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+
+        self.total_updates += 1
+        actor_loss = self._nan
+        if self.total_updates % cfg.policy_delay == 0:
+            actor_loss = -self.critic.q1(obs, self.actor(obs)).mean()
+            self.actor_opt.zero_grad(set_to_none=True)
+            # Only the actor's gradients are needed: skip the critic's weight-gradient GEMMs.
+            actor_loss.backward(inputs=self._actor_params)
+            self.actor_opt.step()
+            with torch.no_grad():
+                torch._foreach_lerp_(self._tgt, self._src, cfg.tau)  # theta' += tau (theta - theta')
+            actor_loss = actor_loss.detach()
+        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss}
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray | torch.Tensor) -> np.ndarray:
+        """Deterministic action(s) mu(s) as numpy (noise-free; callers add exploration noise)."""
+        o = torch.as_tensor(obs, dtype=torch.float32)
+        a = self.actor(o.unsqueeze(0) if o.ndim == 1 else o)
+        return (a[0] if o.ndim == 1 else a).numpy()
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        """Everything needed for an exact resume; only tensors, numbers and strings (weights_only-safe)."""
+        return {
+            "obs_dim": self.obs_dim, "act_dim": self.act_dim, "max_action": self.max_action,
+            "hidden": list(self.cfg.hidden),
+            "actor": self.actor.state_dict(), "actor_target": self.actor_target.state_dict(),
+            "critic": self.critic.state_dict(), "critic_target": self.critic_target.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
+            "total_updates": int(self.total_updates),
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        """Inverse of ``state_dict``; shapes must match this agent (else ValueError)."""
+        mine = (self.obs_dim, self.act_dim, list(self.cfg.hidden))
+        theirs = (d.get("obs_dim"), d.get("act_dim"), list(d.get("hidden", [])))
+        if mine != theirs:
+            raise ValueError(f"TD3 state (obs_dim, act_dim, hidden) = {theirs} does not match this agent's {mine}")
+        # In-place loads keep the parameter objects, so the cached lists and optimizers stay valid.
+        self.actor.load_state_dict(d["actor"])
+        self.actor_target.load_state_dict(d["actor_target"])
+        self.critic.load_state_dict(d["critic"])
+        self.critic_target.load_state_dict(d["critic_target"])
+        self.actor_opt.load_state_dict(d["actor_opt"])
+        self.critic_opt.load_state_dict(d["critic_opt"])
+        self.total_updates = int(d["total_updates"])
+        self.generator.set_state(d["generator"])

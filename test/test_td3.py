@@ -1,0 +1,209 @@
+"""TD3 (serl_ros.core.td3): the target equation, terminal handling, policy delay, soft update, seeding
+and exact save/load. Tiny networks keep every test fast."""
+
+import io
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.nn as nn
+
+from serl_ros.core.td3 import TD3, Actor, Critic, TD3Config, make_actor
+
+
+def _set_linear(lin: nn.Linear, w, b) -> None:
+    with torch.no_grad():
+        lin.weight.copy_(torch.tensor(w, dtype=torch.float32))
+        lin.bias.copy_(torch.tensor(b, dtype=torch.float32))
+
+
+def _hand_agent(**cfg) -> TD3:
+    """obs 1, act 1, max_action 2, hidden (1,), with weights set by hand:
+    mu'(s) = 2 tanh(0) = 0;  Q1(s, a) = relu(s + a);  Q2(s, a) = 2 relu(s + a); online nets = targets."""
+    agent = TD3(1, 1, 2.0, TD3Config(hidden=(1,), **cfg), seed=0)
+    for actor in (agent.actor, agent.actor_target):
+        _set_linear(actor.net[0], [[0.0]], [0.0])
+        _set_linear(actor.net[2], [[0.0]], [0.0])
+    for critic in (agent.critic, agent.critic_target):
+        _set_linear(critic.q1_net[0], [[1.0, 1.0]], [0.0])
+        _set_linear(critic.q1_net[2], [[1.0]], [0.0])
+        _set_linear(critic.q2_net[0], [[1.0, 1.0]], [0.0])
+        _set_linear(critic.q2_net[2], [[2.0]], [0.0])
+    return agent
+
+
+def _t(*rows):
+    return torch.tensor(rows, dtype=torch.float32)
+
+
+def test_target_by_hand_and_done_stops_bootstrapping():
+    # s = 0, a = 0 -> Q1 = Q2 = 0.  s' = 1, a' = mu'(s') = 0 (no smoothing noise):
+    # min(Q1', Q2') = min(1, 2) = 1, so y = 0.5 + 0.99 * (1 - d) * 1 = 1.49 (d = 0) or 0.5 (d = 1).
+    agent = _hand_agent(policy_noise=0.0)
+    obs, act, nxt = _t([0.0], [0.0]), _t([0.0], [0.0]), _t([1.0], [1.0])
+    out = agent.update(obs, act, torch.tensor([0.5, 0.5]), nxt, torch.tensor([0.0, 1.0]))
+    # critic loss = MSE(Q1, y) + MSE(Q2, y) = 2 * (1.49^2 + 0.5^2) / 2 = 2.4701
+    assert float(out["critic_loss"]) == pytest.approx(2.4701, abs=1e-5)
+    assert math.isnan(float(out["actor_loss"]))  # update 1 is not a policy step
+
+    agent = _hand_agent(policy_noise=0.0)
+    out = agent.update(obs, act, torch.tensor([0.5, 0.5]), _t([7.0], [-3.0]), torch.tensor([1.0, 1.0]))
+    assert float(out["critic_loss"]) == pytest.approx(2 * 0.5 ** 2, abs=1e-6)  # y = r, whatever s' is
+
+
+def _numpy_mlp(seq: nn.Sequential, x: np.ndarray) -> np.ndarray:
+    layers = [m for m in seq if isinstance(m, nn.Linear)]
+    for i, lin in enumerate(layers):
+        x = x @ lin.weight.detach().double().numpy().T + lin.bias.detach().double().numpy()
+        if i < len(layers) - 1:
+            x = np.maximum(x, 0.0)
+    return x
+
+
+def test_target_with_smoothing_noise_matches_independent_numpy():
+    # Large noise (policy_noise 3 * max_action) so that both clips act: noise clip c = 0.5 * 1.5 = 0.75 and
+    # the action bound 1.5. The noise is redrawn from a copy of the agent's generator.
+    cfg = TD3Config(hidden=(5, 4), policy_noise=3.0, noise_clip=0.5)
+    agent = TD3(3, 2, 1.5, cfg, seed=11)
+    with torch.no_grad():  # push the target actor towards the bounds so that clipping matters
+        agent.actor_target.net[-1].bias.add_(torch.tensor([2.0, -2.0]))
+    g = torch.Generator().manual_seed(5)
+    B = 64
+    obs, act = torch.randn(B, 3, generator=g), torch.rand(B, 2, generator=g) * 3 - 1.5
+    rew, nxt = torch.randn(B, generator=g), torch.randn(B, 3, generator=g)
+    done = (torch.rand(B, generator=g) < 0.3).float()
+
+    g_copy = torch.Generator()
+    g_copy.set_state(agent.generator.get_state())
+    eps = torch.randn((B, 2), generator=g_copy).double().numpy() * 3.0 * 1.5
+    o, a, r, s2, d = (x.double().numpy() for x in (obs, act, rew, nxt, done))
+    noise = np.clip(eps, -0.75, 0.75)
+    a2 = np.clip(1.5 * np.tanh(_numpy_mlp(agent.actor_target.net, s2)) + noise, -1.5, 1.5)
+    assert (np.abs(a2) == 1.5).any() and (np.abs(noise) == 0.75).any()  # both clips were exercised
+    sa2 = np.concatenate([s2, a2], 1)
+    q_next = np.minimum(_numpy_mlp(agent.critic_target.q1_net, sa2), _numpy_mlp(agent.critic_target.q2_net, sa2))[:, 0]
+    y = r + 0.99 * (1 - d) * q_next
+    sa = np.concatenate([o, a], 1)
+    q1, q2 = _numpy_mlp(agent.critic.q1_net, sa)[:, 0], _numpy_mlp(agent.critic.q2_net, sa)[:, 0]
+    expected = np.mean((q1 - y) ** 2) + np.mean((q2 - y) ** 2)
+
+    out = agent.update(obs, act, rew, nxt, done)
+    assert float(out["critic_loss"]) == pytest.approx(expected, rel=1e-5)
+
+
+def _params(m: nn.Module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in m.parameters()]
+
+
+def _same(a, b) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a, b))
+
+
+def _batch(g: torch.Generator, obs_dim=3, act_dim=2, B=32):
+    return (torch.randn(B, obs_dim, generator=g), torch.rand(B, act_dim, generator=g) * 2 - 1,
+            torch.randn(B, generator=g), torch.randn(B, obs_dim, generator=g),
+            (torch.rand(B, generator=g) < 0.1).float())
+
+
+def test_policy_delay_actor_and_targets_change_every_second_update():
+    agent = TD3(3, 2, 1.0, TD3Config(hidden=(8, 8)), seed=1)
+    g = torch.Generator().manual_seed(0)
+    snap = lambda: (_params(agent.actor), _params(agent.actor_target), _params(agent.critic),  # noqa: E731
+                    _params(agent.critic_target))
+    before = snap()
+    out = agent.update(*_batch(g))
+    after1 = snap()
+    assert agent.total_updates == 1 and math.isnan(float(out["actor_loss"]))
+    assert _same(before[0], after1[0]) and _same(before[1], after1[1]) and _same(before[3], after1[3])
+    assert not _same(before[2], after1[2])  # the critic learns every step
+
+    out = agent.update(*_batch(g))
+    after2 = snap()
+    assert agent.total_updates == 2 and math.isfinite(float(out["actor_loss"]))
+    for i in range(4):
+        assert not _same(after1[i], after2[i])
+
+    agent.update(*_batch(g))
+    after3 = snap()
+    assert _same(after2[0], after3[0]) and _same(after2[1], after3[1]) and _same(after2[3], after3[3])
+
+
+def test_soft_update_is_tau_theta_plus_one_minus_tau_target():
+    # The primitive on a known pair: target 1, source 3, tau 0.005 -> 0.005*3 + 0.995*1 = 1.01.
+    t, s = [torch.tensor([1.0])], [torch.tensor([3.0])]
+    torch._foreach_lerp_(t, s, 0.005)
+    assert t[0].item() == pytest.approx(1.01, abs=1e-7)
+
+    # In TD3: targets set to 1 before a policy step must end at tau*theta_new + (1 - tau)*1.
+    agent = TD3(3, 2, 1.0, TD3Config(hidden=(8, 8)), seed=2)
+    g = torch.Generator().manual_seed(0)
+    agent.update(*_batch(g))
+    with torch.no_grad():
+        for p in list(agent.actor_target.parameters()) + list(agent.critic_target.parameters()):
+            p.fill_(1.0)
+    agent.update(*_batch(g))
+    for src, tgt in ((agent.actor, agent.actor_target), (agent.critic, agent.critic_target)):
+        for p, tp in zip(src.parameters(), tgt.parameters()):
+            torch.testing.assert_close(tp, 0.005 * p.detach() + 0.995, rtol=0, atol=1e-6)
+    assert all(not p.requires_grad for p in agent.actor_target.parameters())
+    assert all(not p.requires_grad for p in agent.critic_target.parameters())
+
+
+def test_state_dict_round_trip_then_identical_updates():
+    cfg = TD3Config(hidden=(8, 8))
+    a = TD3(3, 2, 1.0, cfg, seed=3)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        a.update(*_batch(g))
+    buf = io.BytesIO()
+    torch.save(a.state_dict(), buf)
+    buf.seek(0)
+    b = TD3(3, 2, 1.0, cfg, seed=99)
+    b.load_state_dict(torch.load(buf, weights_only=True))
+    assert b.total_updates == 3
+    for _ in range(3):
+        batch = _batch(g)
+        la, lb = a.update(*batch), b.update(*batch)
+        assert torch.equal(la["critic_loss"], lb["critic_loss"])
+    for name in ("actor", "actor_target", "critic", "critic_target"):
+        assert _same(_params(getattr(a, name)), _params(getattr(b, name))), name
+    assert torch.equal(a.generator.get_state(), b.generator.get_state())
+
+    with pytest.raises(ValueError, match="does not match"):
+        TD3(4, 2, 1.0, cfg, seed=0).load_state_dict(a.state_dict())
+
+
+def test_same_seed_same_parameters_and_global_rng_untouched():
+    cfg = TD3Config(hidden=(8, 8))
+    rng_before = torch.get_rng_state()
+    agents = [TD3(3, 2, 1.0, cfg, seed=s) for s in (7, 7, 8)]
+    for ag in agents:
+        g = torch.Generator().manual_seed(0)
+        for _ in range(4):
+            ag.update(*_batch(g))
+    assert torch.equal(rng_before, torch.get_rng_state())
+    for name in ("actor", "actor_target", "critic", "critic_target"):
+        assert _same(_params(getattr(agents[0], name)), _params(getattr(agents[1], name)))
+    assert not _same(_params(agents[0].actor), _params(agents[2].actor))
+    # The TD3 actor is exactly make_actor(seed): a population member built with the same seed matches it.
+    assert _same(_params(make_actor(3, 2, 1.0, (8, 8), seed=8)), _params(TD3(3, 2, 1.0, cfg, seed=8).actor))
+
+
+def test_shapes_and_actor_layout():
+    actor = make_actor(11, 3, 2.0, (256, 256), seed=0)
+    assert isinstance(actor, Actor)
+    assert [type(m) for m in actor.net] == [nn.Linear, nn.ReLU, nn.Linear, nn.ReLU, nn.Linear]
+    out = actor(torch.randn(5, 11) * 100)
+    assert out.shape == (5, 3) and out.abs().max() <= 2.0
+    critic = Critic(11, 3, (256, 256))
+    q1, q2 = critic(torch.randn(5, 11), torch.randn(5, 3))
+    assert q1.shape == (5, 1) and q2.shape == (5, 1)
+    assert torch.equal(critic.q1(torch.ones(2, 11), torch.ones(2, 3)), critic(torch.ones(2, 11), torch.ones(2, 3))[0])
+
+
+def test_update_rejects_column_rewards():
+    agent = TD3(3, 2, 1.0, TD3Config(hidden=(8,)), seed=0)
+    obs, act, rew, nxt, done = _batch(torch.Generator().manual_seed(0), B=4)
+    with pytest.raises(ValueError, match=r"\(B,\)"):
+        agent.update(obs, act, rew.unsqueeze(1), nxt, done.unsqueeze(1))
