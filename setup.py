@@ -14,6 +14,7 @@ VERSION = "0.1.0"  # keep in step with package.xml and serl_ros/__init__.py
 # Every executable of the package: "name = module:function". `ros2 run serl_ros <name>` runs it.
 CONSOLE_SCRIPTS = [
     "serl-train = serl_ros.train:main",
+    "serl-memg-eval = serl_ros.memg_eval:main",
 ]
 
 HERE = Path(__file__).resolve().parent

@@ -18,7 +18,7 @@ from .core.config import Config, from_dict, to_params_yaml
 from .core.loop import METRIC_COLUMNS
 
 CHECKPOINT_FORMAT = "serl_ros-checkpoint"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 
 
 class RunDirError(RuntimeError):
@@ -85,6 +85,16 @@ class RunDir:
         if payload.get("version") != CHECKPOINT_VERSION:
             raise RunDirError(f"checkpoint '{self.checkpoint_file}' has version {payload.get('version')}; this serl_ros reads version {CHECKPOINT_VERSION}")
         return from_dict(payload["config"]), payload["trainer"]
+
+    def load_champion(self):
+        """The champion policy of the latest checkpoint (the best individual, or the RL actor when it scored
+        higher), with the run's config: what evaluation tools run."""
+        from .core.loop import shapes_for
+        from .core.rollout import NumpyPolicy
+
+        cfg, state = self.load_checkpoint()
+        s = shapes_for(cfg)
+        return NumpyPolicy.from_flat(state["loop"]["champion"].numpy(), s.obs_dim, s.act_dim, s.hidden, s.max_action), cfg
 
     # ---------------------------------------------------------------- plot
     def plot(self, title: str = "") -> None:

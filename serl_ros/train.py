@@ -11,6 +11,7 @@ Bad parameters are refused before anything runs (exit status 2).
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -123,28 +124,46 @@ def main(argv: list[str] | None = None) -> int:
         print(f"serl-train: {cfg.variant} on {cfg.env_id}, seed {cfg.seed}, {cfg.total_frames:,} frames -> {run.path}", flush=True)
     title = f"{cfg.variant} on {cfg.env_id} (seed {cfg.seed})"
     t0, frames0 = time.perf_counter(), trainer.frames
+    last_ckpt = [time.monotonic()]
 
     def on_generation(st) -> None:
         run.append_metrics(st.row())
-        last = trainer.done
-        if (cfg.checkpoint_every and st.generation % cfg.checkpoint_every == 0) or last:
+        due = (cfg.checkpoint_every and st.generation % cfg.checkpoint_every == 0) or \
+            time.monotonic() - last_ckpt[0] >= cfg.checkpoint_seconds or trainer.done
+        if due:
             run.save_checkpoint(cfg, trainer.state_dict())
-        if st.test_score == st.test_score or last:
+            last_ckpt[0] = time.monotonic()
+        if st.test_score == st.test_score or trainer.done:
             run.plot(title)
         if not args.quiet:
             print(_progress(st, cfg, t0, frames0), flush=True)
 
+    # A first Ctrl-C (or SIGTERM) finishes the generation, checkpoints and exits; a second one aborts at once.
+    stop = {"asked": False}
+
+    def on_signal(signum, frame):
+        if stop["asked"]:
+            raise KeyboardInterrupt
+        stop["asked"] = True
+        print(f"\nserl-train: stopping after generation {trainer.generation + 1} to write a checkpoint "
+              "(Ctrl-C again to abort without one)", file=sys.stderr, flush=True)
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        trainer.run(max_generations=args.generations, on_generation=on_generation)
+        trainer.run(max_generations=args.generations, on_generation=on_generation, should_stop=lambda: stop["asked"])
     except KeyboardInterrupt:
-        print(f"\nserl-train: interrupted; the last checkpoint is in {run.checkpoint_file} "
+        print(f"\nserl-train: aborted; the last checkpoint is in {run.checkpoint_file} "
               f"(continue with: serl-train --resume {run.path})", file=sys.stderr)
         return 130
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
     if not trainer.done:
         run.save_checkpoint(cfg, trainer.state_dict())
         run.plot(title)
-        print(f"serl-train: paused after generation {trainer.generation}; continue with: serl-train --resume {run.path}")
-        return 0
+        why = "stopped" if stop["asked"] else "paused"
+        print(f"serl-train: {why} after generation {trainer.generation}; continue with: serl-train --resume {run.path}")
+        return 130 if stop["asked"] else 0
     print(f"serl-train: done in {trainer.wall_s:.0f}s: final test score {trainer.last_test_score:.1f}; "
           f"{run.metrics_file}, {run.plot_file}, {run.checkpoint_file}")
     return 0

@@ -53,7 +53,7 @@ def test_run_directory_contents(reference_run):
     assert sum(int(r["updates"]) for r in rows) > 0
     assert (reference_run / "learning_curve.png").stat().st_size > 1000
     ckpt = torch.load(reference_run / "checkpoint.pt", weights_only=True)
-    assert ckpt["format"] == "serl_ros-checkpoint" and ckpt["trainer"]["frames"] == int(rows[-1]["frames"])
+    assert ckpt["format"] == "serl_ros-checkpoint" and ckpt["trainer"]["loop"]["frames"] == int(rows[-1]["frames"])
     assert "variant: serl_os_ef" in (reference_run / "config.yaml").read_text()
 
 
@@ -71,9 +71,9 @@ def test_resume_matches_uninterrupted(reference_run, tmp_path):
     assert _algorithmic(_rows(d)) == _algorithmic(_rows(reference_run))
     a = torch.load(d / "checkpoint.pt", weights_only=True)["trainer"]
     b = torch.load(reference_run / "checkpoint.pt", weights_only=True)["trainer"]
-    for x, y in zip(a["td3"]["actor"].values(), b["td3"]["actor"].values()):
+    for x, y in zip(a["learner"]["td3"]["actor"].values(), b["learner"]["td3"]["actor"].values()):
         assert torch.equal(x, y)
-    for pa, pb in zip(a["population"], b["population"]):
+    for pa, pb in zip(a["evolution"]["population"], b["evolution"]["population"]):
         for x, y in zip(pa.values(), pb.values()):
             assert torch.equal(x, y)
 
@@ -144,3 +144,43 @@ def test_existing_run_directory_is_not_overwritten(reference_run, capsys):
     assert main(_args(reference_run)) == 2
     assert "--resume" in capsys.readouterr().err
     assert (reference_run / "metrics.csv").read_text() == before
+
+
+def test_td3_learns_inverted_pendulum(tmp_path):
+    """A cheap learning signal (learning results come from benchmarks/bench_learning.py): TD3 on
+    InvertedPendulum-v5 goes from falling at once (test score ~2) to balancing far longer within 8,000 frames."""
+    d = tmp_path / "ip"
+    sets = ["variant=td3", "env_id=InvertedPendulum-v5", "total_frames=8000", "learning_starts=1000",
+            "hidden_sizes=[64,64]", "test_every=2000", "torch_threads=1"]
+    assert main([x for s in sets for x in ("--set", s)] + ["--run-dir", str(d), "--quiet"]) == 0
+    scores = [float(r["test_score"]) for r in _rows(d) if r["test_score"]]
+    assert scores[0] < 10 and scores[-1] > 100, scores
+
+
+def test_sigint_finishes_the_generation_checkpoints_and_resumes(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    d = tmp_path / "sig"
+    cmd = [sys.executable, "-m", "serl_ros.train"] + _args(d, "total_frames=100000")
+    proc = subprocess.Popen(cmd, cwd=os.path.dirname(os.path.dirname(__file__)), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and not ((d / "metrics.csv").exists() and len(_rows(d)) >= 2):
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "stopping after generation" in err and "--resume" in out
+    n = len(_rows(d))
+    ckpt = torch.load(d / "checkpoint.pt", weights_only=True)
+    assert ckpt["trainer"]["loop"]["generation"] == n
+    assert main(["--resume", str(d), "--set", f"total_frames={int(_rows(d)[-1]['frames']) + 200}", "--quiet"]) == 0
+    assert len(_rows(d)) > n

@@ -122,7 +122,8 @@ class Config:
     # --- testing and checkpoints
     test_every: int = _p(10_000, "frames between test-score measurements", _pos, "> 0")
     test_episodes: int = _p(5, "noiseless episodes per test", _pos, ">= 1")
-    checkpoint_every: int = _p(1, "generations between checkpoints; 0 = only at the end", _nonneg, ">= 0")
+    checkpoint_every: int = _p(0, "also checkpoint every this many generations; 0 = by time only", _nonneg, ">= 0")
+    checkpoint_seconds: float = _p(60.0, "checkpoint when this long has passed since the last one (and at the end)", _pos, "> 0")
 
     # ------------------------------------------------------------------ derived
     @property

@@ -236,6 +236,10 @@ def _resolve_spec(env_id: str) -> tuple[str, bool]:
                 f"Environment id {env_id!r}: importing module {module!r} to register "
                 f"it failed ({exc})."
             ) from exc
+    # The project's own environments (ids "serl_ros/...", e.g. serl_ros/MEMG-v0) register themselves
+    # when their module is imported; import it here so such ids work without a "module:" prefix.
+    if name.startswith("serl_ros/") and name not in gym.registry:
+        importlib.import_module("serl_ros.core.memg")
     is_antmaze = _is_antmaze_name(name)
     if is_antmaze:
         try:

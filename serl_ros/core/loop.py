@@ -1,41 +1,110 @@
-"""The generation loop of SERL-OS-EF (paper Fig. 3; the order of docs/algorithm.md), one step a method.
+"""The generation loop of SERL-OS-EF (paper Fig. 3; the order of docs/algorithm.md), one step a line.
 
-Every variant is this loop with other switches (`config.VARIANTS`): `td3` has no population; `operl`/`gerl`
-fix the operator; `erl_os` selects operators with PPO; `serl_os_ef` adds the experience filter and dynamic
-mixed sampling. The trainer owns no files: `state_dict()` / `load_state_dict()` hold everything a resumed
-run needs to continue bit for bit (the run directory code writes them).
+The loop talks to three parts through small interfaces, so the same code runs in one process
+(`serl-train`: `LocalExecutor`, `LearnerCore`, `LocalFilter`) and in the ROS node system (the evolution node
+passes proxies that reach rollout workers, the learner node and the experience-filter node over topics):
+
+- an *executor* runs evaluation jobs (`run(jobs) -> results`, in job order);
+- a *learner* holds TD3 and the buffers (`actor_params`, `add_rl`, `train`, `gradient_optimize_many`, `trained`);
+- a *filter* decides which population trajectories reach the learner (`decide`).
+
+Every variant is this loop with other switches (`config.VARIANTS`). The trainer owns no files:
+`state_dict()` / `load_state_dict()` hold what a resumed run needs to continue bit for bit.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
-import torch
 
-from .buffers import ReplayBuffer, mixing_ratio, sample_mixed, sample_union
 from .config import Config
 from .envs import env_info, make_env
+from .evolution import EvolutionCore
 from .experience_filter import filter_accepts
-from .operators import gradient_optimize, opposite_proximal_mutation
-from .population import Split, frames_fraction, split_population
-from .ppo_selector import OPERATOR_NAMES, PPOConfig, PPOSelector, operator_reward
-from .rollout import Episode, EpisodeKind, NumpyPolicy, episode_seed, run_episode
-from .td3 import TD3, TD3Config, make_actor
+from .learner import LearnerCore, TrainReport
+from .population import frames_fraction, split_population
+from .rollout import EpisodeKind, Job, JobResult, NumpyPolicy, Shapes, run_job
 
-OPERATOR_CODES = {"opm": 0, "go": 1}
 PHASES = ("evaluate", "filter", "train", "select", "mutate", "sync", "test")
 
 # Streams of derived seeds (network inits and generators), so that components never share randomness.
-_STREAM_TD3, _STREAM_ACTOR, _STREAM_SELECTOR, _STREAM_EVOLUTION, _STREAM_LEARNER = 1, 2, 3, 4, 5
+_STREAM_TD3, _STREAM_ACTOR, _STREAM_SELECTOR, _STREAM_EVOLUTION, _STREAM_LEARNER, _STREAM_GO = 1, 2, 3, 4, 5, 6
 
 
 def derived_seed(seed: int, stream: int, index: int = 0) -> int:
     return int(np.random.SeedSequence([int(seed), 9001, stream, index]).generate_state(1, dtype=np.uint32)[0])
 
 
+def shapes_for(cfg: Config) -> Shapes:
+    """Actor shapes of a run, read off its environment."""
+    env = make_env(cfg.env_id, max_episode_steps=cfg.max_episode_steps or None)
+    info = env_info(env)
+    env.close()
+    return Shapes(info.obs_dim, info.act_dim, tuple(cfg.hidden_sizes), info.max_action)
+
+
+def make_learner(cfg: Config, shapes: Shapes) -> LearnerCore:
+    s = cfg.seed
+    return LearnerCore(cfg, shapes, derived_seed(s, _STREAM_TD3), derived_seed(s, _STREAM_LEARNER), derived_seed(s, _STREAM_GO))
+
+
+def make_evolution(cfg: Config, shapes: Shapes) -> EvolutionCore:
+    s = cfg.seed
+    n = cfg.population_size if cfg.variant_spec.population else 0
+    return EvolutionCore(cfg, shapes, [derived_seed(s, _STREAM_ACTOR, i) for i in range(n)],
+                         derived_seed(s, _STREAM_EVOLUTION), derived_seed(s, _STREAM_SELECTOR))
+
+
+# ------------------------------------------------------------------ the three interfaces
+class Executor(Protocol):
+    def run(self, jobs: list[Job]) -> list[JobResult]: ...
+
+
+class Learner(Protocol):
+    def actor_params(self) -> np.ndarray: ...
+    def add_rl(self, results: list[JobResult]) -> None: ...
+    def train(self, frames: int, t_frac: float, expect_kept: list[str] = ()) -> TrainReport: ...
+    def gradient_optimize_many(self, requests: list[tuple[int, np.ndarray]]) -> list[np.ndarray]: ...
+    @property
+    def trained(self) -> bool: ...
+
+
+class Filter(Protocol):
+    def decide(self, generation: int, phase: str, results: list[JobResult], best: float) -> np.ndarray: ...
+
+
+class LocalExecutor:
+    """Runs jobs one after another on one environment (episode seeds make the env instance irrelevant)."""
+
+    def __init__(self, cfg: Config, shapes: Shapes):
+        self.env = make_env(cfg.env_id, max_episode_steps=cfg.max_episode_steps or None)
+        self.shapes = shapes
+
+    def run(self, jobs: list[Job]) -> list[JobResult]:
+        return [run_job(self.env, j, self.shapes) for j in jobs]
+
+
+class LocalFilter:
+    """Algorithm 1 in front of the learner's RB_pop (or plain admission for variants without a filter)."""
+
+    def __init__(self, cfg: Config, learner: LearnerCore):
+        self.enabled = cfg.variant_spec.experience_filter
+        self.beta = cfg.beta
+        self.learner = learner
+
+    def decide(self, generation: int, phase: str, results: list[JobResult], best: float) -> np.ndarray:
+        fitness = np.array([r.fitness for r in results])
+        accepted = filter_accepts(fitness, best, self.beta) if self.enabled else np.ones(len(results), dtype=bool)
+        for ok, r in zip(accepted, results):
+            if ok:
+                self.learner.queue_population(r)
+        return accepted
+
+
+# ------------------------------------------------------------------ metrics
 @dataclass
 class GenerationStats:
     """What one generation did: one row of metrics.csv."""
@@ -85,76 +154,29 @@ class _Timer:
         self.stats.times[self.phase] += time.perf_counter() - self.t0
 
 
+# ------------------------------------------------------------------ the loop
 class Trainer:
-    """SERL-OS-EF and its variants in one process."""
+    """SERL-OS-EF and its variants. Without arguments beyond the config, everything runs in this process."""
 
-    def __init__(self, cfg: Config):
+    def __init__(self, cfg: Config, executor: Executor | None = None, learner: Learner | None = None,
+                 filter: Filter | None = None, shapes: Shapes | None = None):
         self.cfg = cfg
         self.variant = cfg.variant_spec
-        if cfg.torch_threads:
-            torch.set_num_threads(cfg.torch_threads)
-        steps = cfg.max_episode_steps or None
-        self.env = make_env(cfg.env_id, max_episode_steps=steps)
-        self.test_env = make_env(cfg.env_id, max_episode_steps=steps)
-        info = env_info(self.env)
-        self.obs_dim, self.act_dim, self.max_action = info.obs_dim, info.act_dim, info.max_action
-        hidden = tuple(cfg.hidden_sizes)
-        self.td3 = TD3(
-            self.obs_dim,
-            self.act_dim,
-            self.max_action,
-            TD3Config(
-                hidden=hidden,
-                actor_lr=cfg.actor_lr,
-                critic_lr=cfg.critic_lr,
-                gamma=cfg.gamma,
-                tau=cfg.tau,
-                policy_noise=cfg.policy_noise,
-                noise_clip=cfg.noise_clip,
-                policy_delay=cfg.policy_delay,
-                batch_size=cfg.batch_size,
-            ),
-            seed=derived_seed(cfg.seed, _STREAM_TD3),
-        )
-        self.rb_rl = ReplayBuffer(cfg.rb_rl_size, self.obs_dim, self.act_dim)
-        self.rb_pop = ReplayBuffer(cfg.rb_pop_size, self.obs_dim, self.act_dim)
-        n = cfg.population_size if self.variant.population else 0
-        self.population = [
-            make_actor(self.obs_dim, self.act_dim, self.max_action, hidden, seed=derived_seed(cfg.seed, _STREAM_ACTOR, i))
-            for i in range(n)
-        ]
-        self.individual_buffers = [ReplayBuffer(cfg.individual_buffer_size, self.obs_dim, self.act_dim) for _ in range(n)]
-        self.fitness = np.full(n, np.nan)
-        self.selector = (
-            PPOSelector(
-                PPOConfig(
-                    hidden=tuple(cfg.ppo_hidden),
-                    lr=cfg.ppo_lr,
-                    gamma=cfg.ppo_gamma,
-                    clip=cfg.ppo_clip,
-                    gae_lambda=cfg.ppo_gae_lambda,
-                    epochs=cfg.ppo_epochs,
-                    minibatch=cfg.ppo_minibatch,
-                    steps_per_update=cfg.ppo_steps_per_update,
-                ),
-                seed=derived_seed(cfg.seed, _STREAM_SELECTOR),
-            )
-            if self.variant.operators == "ppo"
-            else None
-        )
-        self.evo_gen = torch.Generator().manual_seed(derived_seed(cfg.seed, _STREAM_EVOLUTION))
-        self.learn_gen = torch.Generator().manual_seed(derived_seed(cfg.seed, _STREAM_LEARNER))
-        # the clock and bookkeeping
+        self.shapes = shapes or shapes_for(cfg)
+        self.evolution = make_evolution(cfg, self.shapes)
+        self.learner = learner if learner is not None else make_learner(cfg, self.shapes)
+        self.executor = executor if executor is not None else LocalExecutor(cfg, self.shapes)
+        self.filter = filter if filter is not None else LocalFilter(cfg, self.learner)
+        # the clock
         self.generation = 0
         self.frames = 0
-        self.frames_since_train = 0
         self.next_test_frame = cfg.test_every
         self.tests_done = 0
         self.wall_s = 0.0
-        self.pending_slots: list[list[int] | None] = [None, None]  # sub_i's members at t, for eq. 20 at t+1
         self.last_test_score = float("nan")
+        self.pending_kept: list[str] = []  # OPM trials accepted at t−1: the learner must hold them at t
+        self.champion = self.learner.actor_params()  # what a test (or a deployment) runs, flat
 
-    # ------------------------------------------------------------------ helpers
     @property
     def t_frac(self) -> float:
         return frames_fraction(self.frames, self.cfg.total_frames)
@@ -163,255 +185,144 @@ class Trainer:
     def done(self) -> bool:
         return self.frames >= self.cfg.total_frames
 
-    def _episodes(self, policy: NumpyPolicy, kind: EpisodeKind, index: int, n: int, noise: float = 0.0) -> list[Episode]:
-        """Run n counted episodes (every step is a frame) with seeds from (seed, kind, generation, index)."""
-        eps = [
-            run_episode(self.env, policy, episode_seed(self.cfg.seed, kind, self.generation, index, e), noise, self.max_action)
-            for e in range(n)
-        ]
-        steps = sum(ep.length for ep in eps)
-        self.frames += steps
-        self.frames_since_train += steps
-        return eps
+    def _run(self, jobs: list[Job]) -> list[JobResult]:
+        """Counted evaluations: every step is a frame."""
+        results = self.executor.run(jobs)
+        self.frames += sum(r.frames for r in results)
+        return results
 
-    @staticmethod
-    def _add(buffer: ReplayBuffer, episodes: list[Episode]) -> None:
-        for ep in episodes:
-            buffer.add(ep.obs, ep.act, ep.rew, ep.next_obs, ep.done)
-
-    def _admit(self, fitness: np.ndarray, episodes: list[list[Episode]], best: float, stats: GenerationStats) -> None:
-        """Step 2: the experience filter in front of RB_pop (or plain admission when the variant has none)."""
-        if self.variant.experience_filter:
-            accepted = filter_accepts(fitness, best, self.cfg.beta)
-        else:
-            accepted = np.ones(len(fitness), dtype=bool)
-        for ok, eps in zip(accepted, episodes):
-            if ok:
-                self._add(self.rb_pop, eps)
-        stats.filter_accepted += int(accepted.sum())
-        stats.filter_total += len(fitness)
-
-    # ------------------------------------------------------------------ one generation
     def step(self) -> GenerationStats:
-        """One iteration t of the loop; returns its metrics row."""
-        cfg = self.cfg
+        """One iteration t: evaluate, filter, train, rank and split, select, apply operators, synchronize."""
+        cfg, evo = self.cfg, self.evolution
         self.generation += 1
-        st = GenerationStats(generation=self.generation)
+        g = self.generation
+        st = GenerationStats(generation=g)
         t_start = time.perf_counter()
-        split = None
+        kept: list[str] = []
+        best = float("nan")
         if self.variant.population:
-            with _Timer(st, "evaluate"):
-                episodes = self.evaluate_population()
-            with _Timer(st, "filter"):
-                self._admit(self.fitness, episodes, float(self.fitness.max()), st)
-        with _Timer(st, "train"):
-            rl_fitness = self.train_rl_agent(st)
-            champion = self._champion(rl_fitness)
+            with _Timer(st, "evaluate"):                                           # 1. evaluate
+                results = self._run(evo.evaluation_jobs(g))
+                evo.record_evaluations(results)
+            with _Timer(st, "filter"):                                             # 2. filter
+                best = float(evo.fitness.max())
+                accepted = self.filter.decide(g, "evaluate", results, best)
+                kept = [r.job_id for r, ok in zip(results, accepted) if ok]
+                st.filter_accepted, st.filter_total = int(accepted.sum()), len(results)
+        with _Timer(st, "train"):                                                  # 3. RL agent
+            rl_fitness = self.rl_episodes(g)
+            rep = self.learner.train(self.frames, self.t_frac, self.pending_kept + kept)
+            self.pending_kept = []
+            st.updates, st.m, st.critic_loss, st.rb_rl, st.rb_pop = rep.updates, rep.m, rep.critic_loss, rep.rb_rl, rep.rb_pop
+            rl_params = self.learner.actor_params()
+            self.champion = evo.champion(rl_fitness, rl_params)
+        st.rl_fitness = rl_fitness
         if self.variant.population:
-            generation_fitness = self.fitness.copy()
-            split = split_population(self.fitness, cfg.elites)
-            st.fitness_best = float(generation_fitness.max())
-            st.fitness_mean = float(generation_fitness.mean())
+            generation_fitness = evo.fitness.copy()
+            split = split_population(generation_fitness, cfg.elites)                # 4. rank and split
+            st.fitness_best, st.fitness_mean = float(generation_fitness.max()), float(generation_fitness.mean())
             st.fitness_worst = float(generation_fitness.min())
             st.fitness_individuals = ";".join(f"{f:.3f}" for f in generation_fitness)
-            with _Timer(st, "select"):
-                ops = self.select_operators(split)
-            st.operator_sub1, st.operator_sub2 = ops
-            with _Timer(st, "mutate"):
-                self.apply_operators(split, ops, float(generation_fitness.max()), st)
-            with _Timer(st, "sync"):
-                st.synced = self.synchronize(split, generation_fitness, rl_fitness)
-        st.rl_fitness = rl_fitness
+            with _Timer(st, "select"):                                             # 5. select operators
+                st.operator_sub1, st.operator_sub2 = ops = evo.select_operators(split, self.t_frac)
+            with _Timer(st, "mutate"):                                             # 6. apply operators
+                self.apply_operators(split, ops, best, st)
+            with _Timer(st, "sync"):                                               # 7. synchronize
+                st.synced = evo.synchronize(split, generation_fitness, rl_fitness, rl_params)
         with _Timer(st, "test"):
             if self.frames >= self.next_test_frame or self.done:
-                self.last_test_score = self.test(champion)
-                st.test_score = self.last_test_score
+                self.last_test_score = st.test_score = self.test(self.champion)
                 self.next_test_frame = (self.frames // cfg.test_every + 1) * cfg.test_every
         st.frames = self.frames
-        st.rb_rl, st.rb_pop = len(self.rb_rl), len(self.rb_pop)
         self.wall_s += time.perf_counter() - t_start
         st.wall_s = round(self.wall_s, 3)
         return st
 
-    def run(self, max_generations: int | None = None, on_generation: Callable[[GenerationStats], None] | None = None) -> None:
-        """Generations until the frames budget is spent (or `max_generations` more have run)."""
+    # ------------------------------------------------------------ the steps
+    def rl_episodes(self, g: int) -> float:
+        """The RL agent's own exploring episode(s) → RB_rl; their mean return is rl_fitness (or one extra
+        noiseless episode's, with rl_eval_noiseless)."""
+        cfg = self.cfg
+        params = self.learner.actor_params()
+        jobs = [Job.make(cfg.seed, g, EpisodeKind.RL, 0, cfg.rl_episodes, params, noise=cfg.expl_noise)]
+        if cfg.rl_eval_noiseless:
+            jobs.append(Job.make(cfg.seed, g, EpisodeKind.RL_EVAL, 0, 1, params))
+        results = self._run(jobs)
+        self.learner.add_rl(results)
+        return results[-1].fitness
+
+    def apply_operators(self, split, ops: tuple[str, str], best: float, st: GenerationStats) -> None:
+        """OPM and GO on the non-elite members of each subpopulation: every draw first, then GO on the learner
+        and OPM's two rounds of evaluations; OPM's trials pass the filter with this generation's BF."""
+        evo, g = self.evolution, self.generation
+        plan = evo.plan_operators(split, ops, go_ready=self.learner.trained)
+        if plan.go:
+            for j, p in zip(plan.go, self.learner.gradient_optimize_many([(j, evo.params(j)) for j in plan.go])):
+                evo.set_params(j, p)
+            st.go_applied = len(plan.go)
+        if plan.opm:
+            basic = self._run(evo.basic_jobs(plan, g))
+            opposite = self._run(evo.opposite_jobs(plan, basic, g))
+            st.opm_opposite_kept = evo.settle_opm(plan, basic, opposite)
+            trials = basic + opposite
+            accepted = self.filter.decide(g, "opm", trials, best)
+            self.pending_kept = [r.job_id for r, ok in zip(trials, accepted) if ok]
+            st.filter_accepted += int(accepted.sum())
+            st.filter_total += len(trials)
+
+    def test(self, params: np.ndarray) -> float:
+        """Test score: mean return of `test_episodes` noiseless episodes of the champion, seeded apart from
+        everything else; not counted as frames."""
+        self.tests_done += 1
+        job = Job.make(self.cfg.seed, self.generation, EpisodeKind.TEST, 0, self.cfg.test_episodes, params,
+                       seed_generation=self.tests_done)
+        job.job_id = f"t{self.tests_done}-test-0"
+        return self.executor.run([job])[0].fitness
+
+    def run(self, max_generations: int | None = None, on_generation: Callable[[GenerationStats], None] | None = None,
+            should_stop: Callable[[], bool] = lambda: False) -> None:
+        """Generations until the frames budget is spent, `max_generations` more have run, or `should_stop()`."""
         ran = 0
-        while not self.done and (max_generations is None or ran < max_generations):
+        while not self.done and (max_generations is None or ran < max_generations) and not should_stop():
             st = self.step()
             ran += 1
             if on_generation is not None:
                 on_generation(st)
 
-    # ------------------------------------------------------------------ the steps
-    def evaluate_population(self) -> list[list[Episode]]:
-        """Step 1: F_i = mean return over `eval_episodes`; each trajectory also goes to individual i's buffer."""
-        all_eps = []
-        for i, actor in enumerate(self.population):
-            eps = self._episodes(NumpyPolicy.from_actor(actor), EpisodeKind.EVALUATE, i, self.cfg.eval_episodes)
-            self.fitness[i] = float(np.mean([e.ret for e in eps]))
-            self._add(self.individual_buffers[i], eps)
-            all_eps.append(eps)
-        return all_eps
+    def champion_policy(self) -> NumpyPolicy:
+        s = self.shapes
+        return NumpyPolicy.from_flat(self.champion, s.obs_dim, s.act_dim, s.hidden, s.max_action)
 
-    def train_rl_agent(self, st: GenerationStats) -> float:
-        """Step 3: the RL agent's own episodes → RB_rl, then round(frames × updates_per_frame) TD3 updates on
-        batches of ⌊m·B⌉ from RB_rl and the rest from RB_pop (eq. 24-25), or uniform over both."""
-        cfg = self.cfg
-        policy = NumpyPolicy.from_actor(self.td3.actor)
-        eps = self._episodes(policy, EpisodeKind.RL, 0, cfg.rl_episodes, noise=cfg.expl_noise)
-        rl_fitness = float(np.mean([e.ret for e in eps]))
-        if cfg.rl_eval_noiseless:
-            eval_eps = self._episodes(policy, EpisodeKind.RL_EVAL, 0, 1)
-            eps += eval_eps
-            rl_fitness = eval_eps[0].ret
-        self._add(self.rb_rl, eps)
-        mixed = self.variant.sampling == "mixed"
-        m = mixing_ratio(cfg.k, self.t_frac) if mixed else None
-        n_rl, n_pop = len(self.rb_rl), len(self.rb_pop)
-        st.m = m if mixed else n_rl / max(n_rl + n_pop, 1)
-        updates = 0
-        enough = (max(n_rl, n_pop) if mixed else n_rl + n_pop) >= cfg.batch_size
-        if self.frames >= cfg.learning_starts and enough:
-            updates = int(round(self.frames_since_train * cfg.updates_per_frame))
-            loss = float("nan")
-            for _ in range(updates):
-                if mixed:
-                    b, _ = sample_mixed(self.rb_rl, self.rb_pop, cfg.batch_size, m, self.learn_gen)
-                else:
-                    b, _ = sample_union(self.rb_rl, self.rb_pop, cfg.batch_size, self.learn_gen)
-                out = self.td3.update(b.obs, b.act, b.rew, b.next_obs, b.done)
-                loss = out["critic_loss"]
-            st.critic_loss = float(loss)
-        self.frames_since_train = 0
-        st.updates = updates
-        return rl_fitness
+    # ------------------------------------------------------------ checkpointing
+    def loop_state(self) -> dict:
+        import torch
 
-    def select_operators(self, split: Split) -> tuple[str, str]:
-        """Step 5: one operator per subpopulation. With PPO, the reward of eq. 20 for the action taken on sub_i
-        at t−1 is closed first, from the fitness the individuals of that sub_i have now."""
-        fixed = self.variant.operators
-        if fixed in ("opm", "go"):
-            return fixed, fixed
-        ops = []
-        for i, members in enumerate(split.subpops):
-            state = self.selector.observe(i, self.fitness[members], self.fitness)
-            if self.pending_slots[i] is not None:
-                f = self.fitness[self.pending_slots[i]]
-                self.selector.reward(i, operator_reward(float(f.max()), float(f.mean()), self.t_frac), state)
-            ops.append(OPERATOR_NAMES[self.selector.act(i, state)])
-            self.pending_slots[i] = [int(j) for j in members]
-        return ops[0], ops[1]
-
-    def apply_operators(self, split: Split, ops: tuple[str, str], best: float, st: GenerationStats) -> None:
-        """Step 6: the chosen operator on the non-elite members of each subpopulation."""
-        cfg = self.cfg
-        for sub, op in enumerate(ops):
-            for j in split.non_elite(sub):
-                j = int(j)
-                actor = self.population[j]
-                if op == "opm":
-                    trials: list[tuple[float, list[Episode]]] = []
-
-                    def evaluate(tag: str, j=j, actor=actor, trials=trials) -> float:
-                        kind = EpisodeKind.OPM_BASIC if tag == "basic" else EpisodeKind.OPM_OPPOSITE
-                        eps = self._episodes(NumpyPolicy.from_actor(actor), kind, j, cfg.eval_episodes)
-                        f = float(np.mean([e.ret for e in eps]))
-                        trials.append((f, eps))
-                        return f
-
-                    states = self.individual_buffers[j].sample_obs(cfg.n_m, self.evo_gen)
-                    res = opposite_proximal_mutation(
-                        actor, float(self.fitness[j]), states, evaluate, cfg.sigma, cfg.alpha_max, cfg.sensitivity_floor, self.evo_gen
-                    )
-                    self.fitness[j] = res.fitness
-                    st.opm_opposite_kept += int(res.kept == "opposite")
-                    # OPM's evaluations are population experience too: same filter, same best fitness BF.
-                    for _, eps in trials:
-                        self._add(self.individual_buffers[j], eps)
-                    self._admit(np.array([f for f, _ in trials]), [e for _, e in trials], best, st)
-                else:
-                    coin = float(torch.rand((), generator=self.evo_gen))
-                    # GO needs a critic that has learnt something: before the first TD3 update it is skipped.
-                    if coin < cfg.go_prob and self.td3.total_updates > 0:
-                        gradient_optimize(
-                            actor,
-                            self.td3.critic,
-                            lambda n: sample_union(self.rb_rl, self.rb_pop, n, self.evo_gen)[0].obs,
-                            cfg.go_steps,
-                            cfg.go_lr,
-                            cfg.go_batch,
-                        )
-                        st.go_applied += 1
-
-    def synchronize(self, split: Split, generation_fitness: np.ndarray, rl_fitness: float) -> int:
-        """Step 7: the RL actor replaces the worst individual of this generation when it beat it."""
-        worst = split.worst
-        if rl_fitness > generation_fitness[worst]:
-            self.population[worst].load_state_dict(self.td3.actor.state_dict())
-            self.fitness[worst] = rl_fitness
-            return 1
-        return 0
-
-    def _champion(self, rl_fitness: float) -> NumpyPolicy:
-        """The policy a test would run now: the best individual, or the RL actor when it scored higher."""
-        if self.variant.population and float(self.fitness.max()) >= rl_fitness:
-            return NumpyPolicy.from_actor(self.population[int(np.argmax(self.fitness))])
-        return NumpyPolicy.from_actor(self.td3.actor)
-
-    def test(self, policy: NumpyPolicy) -> float:
-        """Test score: mean return of `test_episodes` noiseless episodes on a separately seeded env (no frames)."""
-        self.tests_done += 1
-        rets = [
-            run_episode(self.test_env, policy, episode_seed(self.cfg.seed, EpisodeKind.TEST, self.tests_done, 0, e)).ret
-            for e in range(self.cfg.test_episodes)
-        ]
-        return float(np.mean(rets))
-
-    # ------------------------------------------------------------------ checkpointing
-    def state_dict(self) -> dict:
-        """Everything needed to continue this run exactly; only tensors and plain types (weights_only=True)."""
         return {
             "generation": self.generation,
             "frames": self.frames,
-            "frames_since_train": self.frames_since_train,
             "next_test_frame": self.next_test_frame,
             "tests_done": self.tests_done,
             "wall_s": self.wall_s,
             "last_test_score": self.last_test_score,
-            "pending_slots": [list(s) if s is not None else None for s in self.pending_slots],
-            "fitness": torch.from_numpy(self.fitness.copy()),
-            "population": [a.state_dict() for a in self.population],
-            "individual_buffers": [b.state_dict() for b in self.individual_buffers],
-            "rb_rl": self.rb_rl.state_dict(),
-            "rb_pop": self.rb_pop.state_dict(),
-            "td3": self.td3.state_dict(),
-            "selector": self.selector.state_dict() if self.selector is not None else None,
-            "evo_gen": self.evo_gen.get_state(),
-            "learn_gen": self.learn_gen.get_state(),
+            "pending_kept": list(self.pending_kept),
+            "champion": torch.from_numpy(np.asarray(self.champion, dtype=np.float32).copy()),
         }
 
-    def load_state_dict(self, d: dict) -> None:
-        if len(d["population"]) != len(self.population):
-            raise ValueError(
-                f"checkpoint holds {len(d['population'])} individuals but population_size is {len(self.population)}"
-            )
+    def load_loop_state(self, d: dict) -> None:
         self.generation = int(d["generation"])
         self.frames = int(d["frames"])
-        self.frames_since_train = int(d["frames_since_train"])
         self.next_test_frame = int(d["next_test_frame"])
         self.tests_done = int(d["tests_done"])
         self.wall_s = float(d["wall_s"])
         self.last_test_score = float(d["last_test_score"])
-        self.pending_slots = [list(s) if s is not None else None for s in d["pending_slots"]]
-        self.fitness = d["fitness"].numpy().astype(np.float64).copy()
-        for actor, sd in zip(self.population, d["population"]):
-            actor.load_state_dict(sd)
-        for buf, sd in zip(self.individual_buffers, d["individual_buffers"]):
-            buf.load_state_dict(sd)
-        self.rb_rl.load_state_dict(d["rb_rl"])
-        self.rb_pop.load_state_dict(d["rb_pop"])
-        self.td3.load_state_dict(d["td3"])
-        if self.selector is not None:
-            self.selector.load_state_dict(d["selector"])
-        self.evo_gen.set_state(d["evo_gen"])
-        self.learn_gen.set_state(d["learn_gen"])
+        self.pending_kept = list(d["pending_kept"])
+        self.champion = d["champion"].numpy().copy()
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue this run exactly; only tensors and plain types (weights_only=True)."""
+        return {"loop": self.loop_state(), "evolution": self.evolution.state_dict(), "learner": self.learner.state_dict()}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.load_loop_state(d["loop"])
+        self.evolution.load_state_dict(d["evolution"])
+        self.learner.load_state_dict(d["learner"])

@@ -45,12 +45,47 @@ def opposite_alpha(f_a: float, f_b: float, alpha_max: float) -> float:
 
 
 @dataclass
+class OPMTrial:
+    """One OPM application, split so that many individuals' evaluations can run at once (on workers):
+    propose θ_b for all, evaluate, then θ_o for all, evaluate, then settle."""
+
+    theta: torch.Tensor  # θ, flat
+    step: torch.Tensor  # x / s_e
+    f_a: float
+
+    def basic(self) -> torch.Tensor:
+        """Eq. 22: θ_b = θ + x/s_e."""
+        return self.theta + self.step
+
+    def opposite(self, alpha: float) -> torch.Tensor:
+        """Eq. 23: θ_o = θ_b − α·x/s_e."""
+        return self.basic() - alpha * self.step
+
+
+@dataclass
 class OPMResult:
     f_basic: float  # F_b
     f_opposite: float  # F_o
     alpha: float
     kept: str  # 'basic' or 'opposite'
     fitness: float  # fitness of the kept parameters
+    params: torch.Tensor  # the kept parameters, flat
+
+
+def opm_propose(actor: torch.nn.Module, f_a: float, states: torch.Tensor, sigma: float, floor: float,
+                generator: torch.Generator) -> OPMTrial:
+    """Sensitivity at θ (eq. 21) and the perturbation x ~ N(0, σ²I) drawn from `generator`."""
+    theta = parameters_to_vector(actor.parameters()).detach().clone()
+    s_e = safe_sensitivity(sensitivity(actor, states), floor)
+    x = torch.randn(theta.shape, generator=generator, dtype=theta.dtype) * sigma
+    return OPMTrial(theta, x / s_e, float(f_a))
+
+
+def opm_settle(trial: OPMTrial, f_b: float, f_o: float, alpha: float) -> OPMResult:
+    """Keep the better of θ_b and θ_o (ties keep θ_b)."""
+    if f_o > f_b:
+        return OPMResult(f_b, f_o, alpha, "opposite", f_o, trial.opposite(alpha))
+    return OPMResult(f_b, f_o, alpha, "basic", f_b, trial.basic())
 
 
 def opposite_proximal_mutation(
@@ -63,30 +98,20 @@ def opposite_proximal_mutation(
     floor: float,
     generator: torch.Generator,
 ) -> OPMResult:
-    """OPM on `actor` (parameters θ, fitness F_a), in place.
-
-    θ_b = θ + x/s_e with x ~ N(0, σ²I) (eq. 22), evaluated → F_b; α from eq. 23; θ_o = θ_b − α·x/s_e,
-    evaluated → F_o; the better of θ_b and θ_o is kept (ties keep θ_b). `evaluate(tag)` runs the actor as it
-    currently is ('basic' or 'opposite') and returns its fitness; the caller owns frames and trajectories.
-    """
-    theta = parameters_to_vector(actor.parameters()).detach().clone()
-    s_e = safe_sensitivity(sensitivity(actor, states), floor)
-    x = torch.randn(theta.shape, generator=generator, dtype=theta.dtype) * sigma
-    step = x / s_e
-    theta_b = theta + step
+    """OPM on one `actor` (parameters θ, fitness F_a), in place, evaluating through `evaluate(tag)`, which runs
+    the actor as it currently is ('basic' or 'opposite') and returns its fitness."""
+    trial = opm_propose(actor, f_a, states, sigma, floor, generator)
     with torch.no_grad():
-        vector_to_parameters(theta_b, actor.parameters())
+        vector_to_parameters(trial.basic(), actor.parameters())
     f_b = float(evaluate("basic"))
     alpha = opposite_alpha(f_a, f_b, alpha_max)
-    theta_o = theta_b - alpha * step
     with torch.no_grad():
-        vector_to_parameters(theta_o, actor.parameters())
+        vector_to_parameters(trial.opposite(alpha), actor.parameters())
     f_o = float(evaluate("opposite"))
-    if f_o > f_b:
-        return OPMResult(f_b, f_o, alpha, "opposite", f_o)
+    res = opm_settle(trial, f_b, f_o, alpha)
     with torch.no_grad():
-        vector_to_parameters(theta_b, actor.parameters())
-    return OPMResult(f_b, f_o, alpha, "basic", f_b)
+        vector_to_parameters(res.params, actor.parameters())
+    return res
 
 
 # ----------------------------------------------------------------------------- GO

@@ -52,6 +52,38 @@ class NumpyPolicy:
             layers = [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in linears]
         return cls(layers, float(actor.max_action))
 
+    @classmethod
+    def from_flat(cls, flat: np.ndarray, obs_dim: int, act_dim: int, hidden: tuple[int, ...], max_action: float) -> "NumpyPolicy":
+        """From a flat parameter vector in torch's `parameters()` order (W1, b1, W2, b2, ...; W as (out, in)):
+        what a job carries over the network."""
+        flat = np.asarray(flat, dtype=np.float32)
+        sizes = [obs_dim, *hidden, act_dim]
+        expected = sum(o * i + o for i, o in zip(sizes[:-1], sizes[1:]))
+        if flat.shape != (expected,):
+            raise ValueError(f"actor parameters: {flat.shape[0] if flat.ndim == 1 else flat.shape} values, expected {expected} for {sizes}")
+        layers, at = [], 0
+        for i, o in zip(sizes[:-1], sizes[1:]):
+            w = flat[at : at + o * i].reshape(o, i)
+            at += o * i
+            layers.append((w, flat[at : at + o]))
+            at += o
+        return cls(layers, max_action)
+
+    def flat(self) -> np.ndarray:
+        return np.concatenate([np.concatenate([w.ravel(), b]) for w, b in self.layers]).astype(np.float32)
+
+    def state_dict(self) -> dict:
+        """Tensors only, for checkpoints read with weights_only=True."""
+        return {
+            "max_action": float(self.max_action),
+            "weights": [torch.from_numpy(w.copy()) for w, _ in self.layers],
+            "biases": [torch.from_numpy(b.copy()) for _, b in self.layers],
+        }
+
+    @classmethod
+    def from_state_dict(cls, d: dict) -> "NumpyPolicy":
+        return cls([(w.numpy(), b.numpy()) for w, b in zip(d["weights"], d["biases"])], float(d["max_action"]))
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         h = np.asarray(obs, dtype=np.float32)
         last = len(self.layers) - 1
@@ -120,3 +152,97 @@ def run_episode(
         ret=ret,
         truncated=truncated,
     )
+
+
+def n_actor_params(obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> int:
+    sizes = [obs_dim, *hidden, act_dim]
+    return sum(o * i + o for i, o in zip(sizes[:-1], sizes[1:]))
+
+
+@dataclass(frozen=True)
+class Shapes:
+    """What every node must agree on to read an actor: dimensions, hidden sizes and the action bound."""
+
+    obs_dim: int
+    act_dim: int
+    hidden: tuple[int, ...]
+    max_action: float
+
+    @property
+    def n_params(self) -> int:
+        return n_actor_params(self.obs_dim, self.act_dim, self.hidden)
+
+
+@dataclass
+class Job:
+    """One evaluation: run `episodes` episodes of the actor `params` (flat) with seeds from
+    (seed, kind, seed_generation, index, episode). A pure function of its fields, wherever it runs."""
+
+    job_id: str
+    seed: int
+    generation: int
+    kind: EpisodeKind
+    index: int
+    episodes: int
+    noise: float
+    params: np.ndarray
+    seed_generation: int
+
+    @staticmethod
+    def make(seed: int, generation: int, kind: EpisodeKind, index: int, episodes: int, params: np.ndarray,
+             noise: float = 0.0, seed_generation: int | None = None) -> "Job":
+        return Job(f"g{generation}-{kind.name.lower()}-{index}", seed, generation, kind, index, episodes, noise,
+                   np.asarray(params, dtype=np.float32), generation if seed_generation is None else seed_generation)
+
+
+@dataclass
+class JobResult:
+    job_id: str
+    generation: int
+    kind: EpisodeKind
+    index: int
+    episodes: list[Episode]
+
+    @property
+    def fitness(self) -> float:
+        """F = mean return over the job's episodes."""
+        return float(np.mean([e.ret for e in self.episodes]))
+
+    @property
+    def frames(self) -> int:
+        return sum(e.length for e in self.episodes)
+
+    @property
+    def key(self) -> tuple[int, int, int, int]:
+        """Canonical order of population experience into RB_pop: generation, evaluation before OPM trials,
+        individual index, basic before opposite. Arrival order over a network never matters."""
+        phase = 0 if self.kind == EpisodeKind.EVALUATE else 1
+        return (self.generation, phase, self.index, int(self.kind))
+
+
+def run_job(env, job: Job, shapes: Shapes) -> JobResult:
+    """What a rollout worker does with a job (and the in-process loop too)."""
+    policy = NumpyPolicy.from_flat(job.params, shapes.obs_dim, shapes.act_dim, shapes.hidden, shapes.max_action)
+    eps = [
+        run_episode(env, policy, episode_seed(job.seed, job.kind, job.seed_generation, job.index, e), job.noise, shapes.max_action)
+        for e in range(job.episodes)
+    ]
+    return JobResult(job.job_id, job.generation, job.kind, job.index, eps)
+
+
+def result_to_state(r: JobResult) -> dict:
+    """A job result as tensors and plain types (for checkpoints read with weights_only=True)."""
+    return {
+        "job_id": r.job_id, "generation": r.generation, "kind": int(r.kind), "index": r.index,
+        "episodes": [
+            {"obs": torch.from_numpy(e.obs), "act": torch.from_numpy(e.act), "rew": torch.from_numpy(e.rew),
+             "next_obs": torch.from_numpy(e.next_obs), "done": torch.from_numpy(e.done), "ret": e.ret, "truncated": e.truncated}
+            for e in r.episodes
+        ],
+    }
+
+
+def result_from_state(d: dict) -> JobResult:
+    eps = [Episode(e["obs"].numpy(), e["act"].numpy(), e["rew"].numpy(), e["next_obs"].numpy(), e["done"].numpy(),
+                   float(e["ret"]), bool(e["truncated"])) for e in d["episodes"]]
+    return JobResult(d["job_id"], int(d["generation"]), EpisodeKind(d["kind"]), int(d["index"]), eps)

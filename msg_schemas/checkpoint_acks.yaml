@@ -1,0 +1,29 @@
+name: checkpoint_acks
+kind: topic
+topic: checkpoint_acks
+type: std_msgs/msg/String
+version: 1
+encoding: json_string
+qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
+publishers: [evolution, learner]
+subscribers: [coordinator]
+description: A node's answer to a checkpoint command on control.
+fields:
+  node:
+    type: str
+    min_length: 1
+    description: the answering node's name
+  generation:
+    type: int
+    min: 0
+    units: generations
+    description: the checkpointed generation, as in the command
+  path:
+    type: str
+    description: the file written (empty when ok is false)
+  ok:
+    type: bool
+    description: true if the checkpoint file was written completely
+  error:
+    type: str
+    description: what went wrong (empty when ok is true)

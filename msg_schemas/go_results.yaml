@@ -1,0 +1,34 @@
+name: go_results
+kind: topic
+topic: go_results
+type: std_msgs/msg/Float32MultiArray
+version: 1
+encoding: multiarray_json_header
+qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
+publishers: [learner]
+subscribers: [evolution]
+description: The individual after the gradient optimization operator, answering one go_requests message.
+fields:
+  request_id:
+    type: str
+    min_length: 1
+    description: the request answered
+  generation:
+    type: int
+    min: 0
+    units: generations
+    description: the request's generation
+  index:
+    type: int
+    min: 0
+    description: the individual's index in the population
+  mean_q:
+    type: float
+    nullable: true
+    description: mean critic value Q(s, pi(s)) over the GO batches, null when no step was taken
+segments:
+  params:
+    rows: 1
+    columns: n_params
+    units: float32 network parameters
+    description: the optimized individual's flat actor parameters

@@ -1,0 +1,59 @@
+name: jobs
+kind: topic
+topic: jobs
+type: std_msgs/msg/Float32MultiArray
+version: 1
+encoding: multiarray_json_header
+qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
+publishers: [evolution]
+subscribers: [rollout_worker]
+description: >-
+  One rollout job: run `episodes` episodes of the actor whose flat parameters are in `params` and report
+  them on `rollouts`. Every worker sees every job and runs only those addressed to its own node name
+  (`worker`); the job id makes a result unique, so a reassigned or late duplicate result can be ignored.
+fields:
+  job_id:
+    type: str
+    min_length: 1
+    description: unique id of this job (a reassigned job gets a new id); echoed on rollouts and kept
+  generation:
+    type: int
+    min: 0
+    units: generations
+    description: the generation this job belongs to
+  kind:
+    type: str
+    enum: [evaluate, opm_basic, opm_opposite, rl, rl_eval, test]
+    description: >-
+      what the episodes are for: evaluate (population fitness), opm_basic / opm_opposite (the two
+      candidates of opposite-based proximal mutation), rl (the RL agent's exploration episodes), rl_eval
+      (the RL agent's fitness), test (the champion's test episodes)
+  index:
+    type: int
+    min: 0
+    description: the individual's index in the population (0 for the RL agent and tests)
+  episodes:
+    type: int
+    min: 1
+    units: episodes
+    description: how many episodes to run
+  noise:
+    type: float
+    min: 0.0
+    units: action units (standard deviation)
+    description: Gaussian exploration noise added to the actions (0 for evaluations)
+  worker:
+    type: str
+    min_length: 1
+    description: node name of the rollout worker this job is addressed to
+  seed_generation:
+    type: int
+    min: 0
+    units: generations
+    description: the generation index used in the episode seeds (tests use their own counter)
+segments:
+  params:
+    rows: 1
+    columns: n_params
+    units: float32 network parameters
+    description: the actor's flat parameters (torch parameters_to_vector order)

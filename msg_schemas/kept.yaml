@@ -1,0 +1,56 @@
+name: kept
+kind: topic
+topic: kept
+type: std_msgs/msg/Float32MultiArray
+version: 1
+encoding: multiarray_json_header
+qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
+publishers: [experience_filter]
+subscribers: [learner]
+description: >-
+  A population trajectory accepted by the experience filter (Algorithm 1), forwarded to the learner for
+  RB_pop. Same transitions as the job's rollouts message.
+fields:
+  job_id:
+    type: str
+    min_length: 1
+    description: the accepted job's id
+  generation:
+    type: int
+    min: 0
+    units: generations
+    description: the accepted job's generation
+  kind:
+    type: str
+    enum: [evaluate, opm_basic, opm_opposite, rl, rl_eval, test]
+    description: the accepted job's kind
+  index:
+    type: int
+    min: 0
+    description: the accepted individual's index
+segments:
+  obs:
+    rows: T
+    columns: obs_dim
+    units: observation units
+    description: the observation of each transition
+  act:
+    rows: T
+    columns: act_dim
+    units: action units
+    description: the action taken
+  rew:
+    rows: T
+    columns: 1
+    units: reward
+    description: the reward of each transition
+  next_obs:
+    rows: T
+    columns: obs_dim
+    units: observation units
+    description: the observation after each transition
+  done:
+    rows: T
+    columns: 1
+    units: 0/1 flag
+    description: 1 where the episode terminated (not truncated) at this transition, else 0

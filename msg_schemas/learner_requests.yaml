@@ -1,0 +1,39 @@
+name: learner_requests
+kind: topic
+topic: learner_requests
+type: std_msgs/msg/String
+version: 1
+encoding: json_string
+qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
+publishers: [evolution]
+subscribers: [learner]
+description: >-
+  Asks the learner to train TD3 once all the listed kept trajectories have arrived; answered on
+  learner_reports with the same request_id.
+fields:
+  request_id:
+    type: str
+    min_length: 1
+    description: unique id of this request, echoed in the report
+  op:
+    type: str
+    enum: [train]
+    description: the operation
+  generation:
+    type: int
+    min: 0
+    units: generations
+    description: the generation asking
+  frames:
+    type: int
+    min: 0
+    units: frames (environment steps)
+    description: total frames so far (the number of updates is frames since the last training)
+  t_frac:
+    type: float
+    min: 0.0
+    max: 1.0
+    description: t/T, frames so far over the frames budget (for m = k(1 - t/T))
+  expect_kept:
+    type: list[str]
+    description: job ids of the kept trajectories the learner must hold before training

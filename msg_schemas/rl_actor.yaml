@@ -1,0 +1,33 @@
+name: rl_actor
+kind: topic
+topic: rl_actor
+type: std_msgs/msg/Float32MultiArray
+version: 1
+encoding: multiarray_json_header
+qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
+publishers: [learner]
+subscribers: [evolution]
+description: >-
+  The RL (TD3) actor's parameters, published after every training step ("actor parameters published on
+  synchronization"): evolution uses the latest version for the RL agent's episodes and synchronization.
+fields:
+  version:
+    type: int
+    min: 0
+    description: actor version, incremented at each publication
+  updates:
+    type: int
+    min: 0
+    units: gradient steps
+    description: total TD3 updates so far
+  generation:
+    type: int
+    min: 0
+    units: generations
+    description: the generation of the training request that produced this actor
+segments:
+  params:
+    rows: 1
+    columns: n_params
+    units: float32 network parameters
+    description: the RL actor's flat parameters

@@ -1,0 +1,78 @@
+name: rollouts
+kind: topic
+topic: rollouts
+type: std_msgs/msg/Float32MultiArray
+version: 1
+encoding: multiarray_json_header
+qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
+publishers: [rollout_worker]
+subscribers: [evolution, experience_filter, learner]
+description: >-
+  The result of one job: every episode's return, length and truncation flag, and all transitions of
+  all episodes of the job concatenated in episode order (T rows = the sum of lengths).
+fields:
+  job_id:
+    type: str
+    min_length: 1
+    description: the job's id, as received on jobs
+  generation:
+    type: int
+    min: 0
+    units: generations
+    description: the job's generation, as received on jobs
+  kind:
+    type: str
+    enum: [evaluate, opm_basic, opm_opposite, rl, rl_eval, test]
+    description: the job's kind, as received on jobs
+  index:
+    type: int
+    min: 0
+    description: the job's individual index, as received on jobs
+  worker:
+    type: str
+    min_length: 1
+    description: node name of the worker that ran the job
+  returns:
+    type: list[float]
+    min_items: 1
+    units: reward (undiscounted sum)
+    description: the return of each episode, in order
+  lengths:
+    type: list[int]
+    min_items: 1
+    min: 1
+    units: steps
+    description: the number of transitions of each episode, in order
+  truncated:
+    type: list[bool]
+    min_items: 1
+    description: whether each episode ended by the time limit (true) rather than by termination
+constraints:
+  same_length: [[returns, lengths, truncated]]
+  rows_sum: {T: lengths}
+segments:
+  obs:
+    rows: T
+    columns: obs_dim
+    units: observation units
+    description: the observation of each transition
+  act:
+    rows: T
+    columns: act_dim
+    units: action units
+    description: the action taken (with exploration noise, as executed)
+  rew:
+    rows: T
+    columns: 1
+    units: reward
+    description: the reward of each transition
+  next_obs:
+    rows: T
+    columns: obs_dim
+    units: observation units
+    description: the observation after each transition
+  done:
+    rows: T
+    columns: 1
+    units: 0/1 flag
+    description: 1 where the episode terminated (not truncated) at this transition, else 0

@@ -1,0 +1,18 @@
+name: srv_pause
+kind: service
+service: pause
+type: std_srvs/srv/Trigger
+version: 1
+encoding: native
+qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+server: coordinator
+clients: [any]
+description: >-
+  Pause the run at the next generation boundary: no new jobs are sent until resume.
+fields:
+  success:
+    type: bool
+    description: "response: true if the request was accepted"
+  message:
+    type: str
+    description: "response: why not, or what will happen"

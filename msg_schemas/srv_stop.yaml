@@ -1,0 +1,18 @@
+name: srv_stop
+kind: service
+service: stop
+type: std_srvs/srv/Trigger
+version: 1
+encoding: native
+qos: {reliability: reliable, history: keep_last, depth: 10, durability: volatile}
+server: coordinator
+clients: [any]
+description: >-
+  Stop the run cleanly: finish or abandon the current generation, write the final checkpoint and metrics, shut the nodes down.
+fields:
+  success:
+    type: bool
+    description: "response: true if the request was accepted"
+  message:
+    type: str
+    description: "response: why not, or what will happen"

@@ -1,0 +1,142 @@
+#!/usr/bin/env python3
+"""Write docs/topics.md from the schema files in msg_schemas/ (the contracts are never written twice).
+
+    .venv/bin/python scripts/gen_topic_docs.py            # regenerate docs/topics.md
+    .venv/bin/python scripts/gen_topic_docs.py --check    # exit 1 if docs/topics.md is out of date
+
+test/test_topic_docs.py regenerates the page in memory and fails when the file differs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+if str(REPO_ROOT) not in sys.path[:1]:
+    sys.path.insert(0, str(REPO_ROOT))
+
+from serl_ros.codec import DEFAULT_NAMESPACE, FieldSpec, Schema, load_schemas  # noqa: E402
+
+SCHEMA_DIR = REPO_ROOT / "msg_schemas"
+OUTPUT = REPO_ROOT / "docs" / "topics.md"
+COMMAND = ".venv/bin/python scripts/gen_topic_docs.py"
+
+
+def _cell(text: object) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ").strip()
+
+
+def _table(header: list[str], rows: list[list[object]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_cell(c) for c in row) + " |" for row in rows]
+    return lines
+
+
+def _qos(schema: Schema) -> str:
+    q = schema.qos
+    history = "KEEP_ALL" if q.history == "keep_all" else f"KEEP_LAST {q.depth}"
+    return f"{q.reliability.upper()}, {history}, {q.durability.upper()}"
+
+
+def _field_rows(fields, prefix: str = "") -> list[list[object]]:
+    rows: list[list[object]] = []
+    spec: FieldSpec
+    for name, spec in fields.items():
+        flags = ["optional"] if spec.optional else []
+        constraints = "; ".join(filter(None, [spec.constraint_text(), *flags]))
+        rows.append([f"`{prefix}{name}`", spec.type, constraints, spec.units or "", spec.description])
+        if spec.items is not None:
+            rows += _field_rows(spec.items, f"{prefix}{name}[].")
+        if spec.values is not None:
+            v = spec.values
+            rows.append([f"`{prefix}{name}.<key>`", v.type, v.constraint_text(), v.units or "", v.description])
+    return rows
+
+
+def _names(items) -> str:
+    return ", ".join(f"`{n}`" for n in items)
+
+
+def render(schemas: dict[str, Schema]) -> str:
+    """The whole docs/topics.md page for ``schemas``."""
+    topics = [s for s in schemas.values() if s.kind == "topic"]
+    services = [s for s in schemas.values() if s.kind == "service"]
+    out = [
+        "# Topics and services",
+        "",
+        f"<!-- Generated from msg_schemas/*.yaml by scripts/gen_topic_docs.py: do not edit by hand; run `{COMMAND}` "
+        "after changing a schema. -->",
+        "",
+        f"Names are resolved under the run's namespace (default `{DEFAULT_NAMESPACE}`: `jobs` is "
+        f"`{DEFAULT_NAMESPACE}/jobs`) unless they start with `/`. The schema format and the wire encodings "
+        "(`multiarray_json_header`, `json_string`, `native`) are described in `msg_schemas/README.md`; "
+        "`serl_ros/codec.py` encodes and checks every message against its schema.",
+        "",
+        "## Topics",
+        "",
+        *_table(
+            ["topic", "type", "encoding", "QoS", "publishers", "subscribers"],
+            [[f"`{s.topic}`", f"`{s.type}`", s.encoding, _qos(s), _names(s.publishers), _names(s.subscribers)]
+             for s in topics],
+        ),  # fmt: skip
+        "",
+        "## Services",
+        "",
+        *_table(
+            ["service", "type", "server", "clients", "what"],
+            [[f"`{s.service}`", f"`{s.type}`", f"`{s.server}`", _names(s.clients), s.description] for s in services],
+        ),
+    ]
+    for s in topics + services:
+        name = s.topic if s.kind == "topic" else s.service
+        out += ["", f"## `{name}` ({s.kind}, schema `{s.name}` v{s.version})", "", s.description, ""]
+        out.append(f"- type: `{s.type}`, encoding: {s.encoding}, file: `msg_schemas/{s.name}.yaml`")
+        out.append(f"- name: `{s.full_name(DEFAULT_NAMESPACE)}` (default namespace)")
+        out.append(f"- QoS: {_qos(s)}")
+        if s.kind == "topic":
+            out.append(f"- publishers: {_names(s.publishers)}; subscribers: {_names(s.subscribers)}")
+        else:
+            out.append(f"- server: `{s.server}`; clients: {_names(s.clients)}")
+        if s.fields:
+            title = {
+                "multiarray_json_header": "Header fields (JSON in `layout.dim[0].label`)",
+                "json_string": "Fields (the JSON object in `data`)",
+            }.get(s.encoding, "Content of the ROS type (documentation only; not encoded by the codec)")
+            out += ["", f"{title}:", ""]
+            out += _table(["field", "type", "constraints", "units", "description"], _field_rows(s.fields))
+        if s.segments:
+            out += ["", "Segments (`layout.dim[1:]`, in this order; float32, row-major):", ""]
+            out += _table(["segment", "rows", "columns", "units", "description"],
+                          [[f"`{g.name}`", g.rows, g.columns, g.units or "", g.description]
+                           for g in s.segments.values()])  # fmt: skip
+        checks = [f"- equal lengths: {_names(group)}" for group in s.same_length]
+        checks += [f"- rows `{symbol}` = sum of `{field}`" for symbol, field in s.rows_sum.items()]
+        if checks:
+            out += ["", "Consistency checks:", "", *checks]
+    return "\n".join(out) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="only check that the output is up to date")
+    parser.add_argument("--schemas", type=Path, default=SCHEMA_DIR, help="schema folder (default: msg_schemas/)")
+    parser.add_argument("--output", type=Path, default=OUTPUT, help="the page to write (default: docs/topics.md)")
+    args = parser.parse_args(argv)
+    text = render(load_schemas(args.schemas))
+    if args.check:
+        current = args.output.read_text(encoding="utf-8") if args.output.is_file() else None
+        if current != text:
+            print(f"{args.output} is out of date with {args.schemas}: run `{COMMAND}`", file=sys.stderr)
+            return 1
+        print(f"{args.output} is up to date")
+        return 0
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(text, encoding="utf-8")
+    print(f"wrote {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

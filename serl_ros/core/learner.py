@@ -1,0 +1,153 @@
+"""The learner's part of SERL-OS-EF: TD3, RB_rl, RB_pop, dynamic mixed sampling, and the gradient
+optimization operator (which needs both the critic and the buffers, so it runs where they are).
+
+The in-process loop calls it directly; the `learner` node wraps the same object.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
+
+from .buffers import ReplayBuffer, mixing_ratio, sample_mixed, sample_union
+from .config import Config
+from .operators import gradient_optimize
+from .rollout import JobResult, Shapes, result_from_state, result_to_state
+from .td3 import TD3, TD3Config, make_actor
+
+
+@dataclass
+class TrainReport:
+    updates: int
+    m: float  # share of a batch from RB_rl (eq. 25's m, or |RB_rl|/(|RB_rl|+|RB_pop|) for uniform sampling)
+    critic_loss: float
+    rb_rl: int
+    rb_pop: int
+
+
+class LearnerCore:
+    def __init__(self, cfg: Config, shapes: Shapes, td3_seed: int, learn_seed: int, go_seed: int):
+        self.cfg = cfg
+        self.shapes = shapes
+        self.mixed = cfg.variant_spec.sampling == "mixed"
+        self.td3 = TD3(
+            shapes.obs_dim,
+            shapes.act_dim,
+            shapes.max_action,
+            TD3Config(
+                hidden=shapes.hidden,
+                actor_lr=cfg.actor_lr,
+                critic_lr=cfg.critic_lr,
+                gamma=cfg.gamma,
+                tau=cfg.tau,
+                policy_noise=cfg.policy_noise,
+                noise_clip=cfg.noise_clip,
+                policy_delay=cfg.policy_delay,
+                batch_size=cfg.batch_size,
+            ),
+            seed=td3_seed,
+        )
+        self.rb_rl = ReplayBuffer(cfg.rb_rl_size, shapes.obs_dim, shapes.act_dim)
+        self.rb_pop = ReplayBuffer(cfg.rb_pop_size, shapes.obs_dim, shapes.act_dim)
+        self.learn_gen = torch.Generator().manual_seed(learn_seed)
+        self.go_gen = torch.Generator().manual_seed(go_seed)
+        self.frames_at_last_train = 0
+        self.pending: dict[str, JobResult] = {}  # accepted population experience, added at the next training
+        self._go_actor = make_actor(shapes.obs_dim, shapes.act_dim, shapes.max_action, shapes.hidden, seed=0)
+
+    # ------------------------------------------------------------ experience
+    def actor_params(self) -> np.ndarray:
+        return parameters_to_vector(self.td3.actor.parameters()).detach().numpy().astype(np.float32)
+
+    def add_rl(self, results: list[JobResult]) -> None:
+        """The RL agent's own episodes → RB_rl."""
+        for r in results:
+            for ep in r.episodes:
+                self.rb_rl.add(ep.obs, ep.act, ep.rew, ep.next_obs, ep.done)
+
+    def queue_population(self, result: JobResult) -> None:
+        """An accepted population trajectory; it enters RB_pop at the next training step, in canonical order."""
+        self.pending.setdefault(result.job_id, result)
+
+    def missing(self, job_ids: list[str]) -> list[str]:
+        return [j for j in job_ids if j not in self.pending]
+
+    def _flush(self) -> None:
+        for r in sorted(self.pending.values(), key=lambda r: r.key):
+            for ep in r.episodes:
+                self.rb_pop.add(ep.obs, ep.act, ep.rew, ep.next_obs, ep.done)
+        self.pending.clear()
+
+    # ------------------------------------------------------------ step 3
+    def train(self, frames: int, t_frac: float, expect_kept: list[str] = ()) -> TrainReport:
+        """round(frames since the last training × updates_per_frame) TD3 updates (none before
+        `learning_starts`), each on a batch of ⌊m·B⌉ from RB_rl and the rest from RB_pop (eq. 24-25), or
+        uniform over RB_rl ∪ RB_pop for variants without mixed sampling. `expect_kept`: the accepted
+        trajectories that must have arrived first (a caller over a network waits for `missing()` to empty)."""
+        cfg = self.cfg
+        missing = self.missing(list(expect_kept))
+        if missing:
+            raise RuntimeError(f"learner: accepted trajectories not received yet: {missing[:5]}")
+        self._flush()
+        n_rl, n_pop = len(self.rb_rl), len(self.rb_pop)
+        m = mixing_ratio(cfg.k, t_frac) if self.mixed else None
+        share = m if self.mixed else n_rl / max(n_rl + n_pop, 1)
+        enough = (max(n_rl, n_pop) if self.mixed else n_rl + n_pop) >= cfg.batch_size
+        new_frames = frames - self.frames_at_last_train
+        self.frames_at_last_train = frames
+        updates = int(round(new_frames * cfg.updates_per_frame)) if frames >= cfg.learning_starts and enough else 0
+        loss = float("nan")
+        for _ in range(updates):
+            if self.mixed:
+                b, _ = sample_mixed(self.rb_rl, self.rb_pop, cfg.batch_size, m, self.learn_gen)
+            else:
+                b, _ = sample_union(self.rb_rl, self.rb_pop, cfg.batch_size, self.learn_gen)
+            loss = self.td3.update(b.obs, b.act, b.rew, b.next_obs, b.done)["critic_loss"]
+        return TrainReport(updates, float(share), float(loss), len(self.rb_rl), len(self.rb_pop))
+
+    # ------------------------------------------------------------ the gradient operator
+    def gradient_optimize(self, params: np.ndarray) -> np.ndarray:
+        """GO on one individual's flat parameters with the current critic; states from RB_pop ∪ RB_rl."""
+        cfg = self.cfg
+        with torch.no_grad():
+            vector_to_parameters(torch.as_tensor(params, dtype=torch.float32), self._go_actor.parameters())
+        gradient_optimize(
+            self._go_actor,
+            self.td3.critic,
+            lambda n: sample_union(self.rb_rl, self.rb_pop, n, self.go_gen)[0].obs,
+            cfg.go_steps,
+            cfg.go_lr,
+            cfg.go_batch,
+        )
+        return parameters_to_vector(self._go_actor.parameters()).detach().numpy().astype(np.float32)
+
+    def gradient_optimize_many(self, requests: list[tuple[int, np.ndarray]]) -> list[np.ndarray]:
+        return [self.gradient_optimize(p) for _, p in requests]
+
+    @property
+    def trained(self) -> bool:
+        return self.td3.total_updates > 0
+
+    # ------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return {
+            "pending": [result_to_state(r) for r in sorted(self.pending.values(), key=lambda r: r.key)],
+            "td3": self.td3.state_dict(),
+            "rb_rl": self.rb_rl.state_dict(),
+            "rb_pop": self.rb_pop.state_dict(),
+            "learn_gen": self.learn_gen.get_state(),
+            "go_gen": self.go_gen.get_state(),
+            "frames_at_last_train": self.frames_at_last_train,
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        self.td3.load_state_dict(d["td3"])
+        self.rb_rl.load_state_dict(d["rb_rl"])
+        self.rb_pop.load_state_dict(d["rb_pop"])
+        self.learn_gen.set_state(d["learn_gen"])
+        self.go_gen.set_state(d["go_gen"])
+        self.frames_at_last_train = int(d["frames_at_last_train"])
+        self.pending = {r.job_id: r for r in (result_from_state(x) for x in d["pending"])}
