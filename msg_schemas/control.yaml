@@ -18,6 +18,10 @@ fields:
     min: 0
     units: generations
     description: the generation the command refers to (the one to run, or the one being checkpointed)
+  expect_kept:
+    type: list[str]
+    optional: true
+    description: checkpoint command only; accepted trajectories the learner must hold before saving
   checkpoint_dir:
     type: str
     description: where to write checkpoint files (checkpoint command), empty otherwise

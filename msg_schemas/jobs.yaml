@@ -46,6 +46,10 @@ fields:
     type: str
     min_length: 1
     description: node name of the rollout worker this job is addressed to
+  seed:
+    type: int
+    min: 0
+    description: the run's seed (episode seeds derive from it, never from the worker)
   seed_generation:
     type: int
     min: 0

@@ -14,20 +14,42 @@ fields:
   job_id:
     type: str
     min_length: 1
-    description: the accepted job's id
+    description: the job's id, as received on jobs
   generation:
     type: int
     min: 0
     units: generations
-    description: the accepted job's generation
+    description: the job's generation, as received on jobs
   kind:
     type: str
     enum: [evaluate, opm_basic, opm_opposite, rl, rl_eval, test]
-    description: the accepted job's kind
+    description: the job's kind, as received on jobs
   index:
     type: int
     min: 0
-    description: the accepted individual's index
+    description: the job's individual index, as received on jobs
+  worker:
+    type: str
+    min_length: 1
+    description: node that forwarded it (experience_filter)
+  returns:
+    type: list[float]
+    min_items: 1
+    units: reward (undiscounted sum)
+    description: the return of each episode, in order
+  lengths:
+    type: list[int]
+    min_items: 1
+    min: 1
+    units: steps
+    description: the number of transitions of each episode, in order
+  truncated:
+    type: list[bool]
+    min_items: 1
+    description: whether each episode ended by the time limit (true) rather than by termination
+constraints:
+  same_length: [[returns, lengths, truncated]]
+  rows_sum: {T: lengths}
 segments:
   obs:
     rows: T

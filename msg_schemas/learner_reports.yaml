@@ -47,6 +47,10 @@ fields:
     min: 0
     units: transitions
     description: size of RB_pop after adding the new experience
+  total_updates:
+    type: int
+    min: 0
+    description: TD3 updates since the start of the run (GO needs a trained critic)
   actor_version:
     type: int
     min: 0

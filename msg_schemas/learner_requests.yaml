@@ -34,6 +34,9 @@ fields:
     min: 0.0
     max: 1.0
     description: t/T, frames so far over the frames budget (for m = k(1 - t/T))
+  expect_rl:
+    type: list[str]
+    description: job ids of the RL agent's rollouts (on rollouts) to add to RB_rl before training, in this order
   expect_kept:
     type: list[str]
     description: job ids of the kept trajectories the learner must hold before training

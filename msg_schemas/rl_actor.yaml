@@ -4,7 +4,7 @@ topic: rl_actor
 type: std_msgs/msg/Float32MultiArray
 version: 1
 encoding: multiarray_json_header
-qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
+qos: {reliability: reliable, history: keep_last, depth: 1, durability: transient_local}
 publishers: [learner]
 subscribers: [evolution]
 description: >-

@@ -61,8 +61,9 @@ def _names(items) -> str:
 
 def render(schemas: dict[str, Schema]) -> str:
     """The whole docs/topics.md page for ``schemas``."""
-    topics = [s for s in schemas.values() if s.kind == "topic"]
-    services = [s for s in schemas.values() if s.kind == "service"]
+    ordered = [schemas[name] for name in sorted(schemas)]
+    topics = [s for s in ordered if s.kind == "topic"]
+    services = [s for s in ordered if s.kind == "service"]
     out = [
         "# Topics and services",
         "",
@@ -93,7 +94,8 @@ def render(schemas: dict[str, Schema]) -> str:
         name = s.topic if s.kind == "topic" else s.service
         out += ["", f"## `{name}` ({s.kind}, schema `{s.name}` v{s.version})", "", s.description, ""]
         out.append(f"- type: `{s.type}`, encoding: {s.encoding}, file: `msg_schemas/{s.name}.yaml`")
-        out.append(f"- name: `{s.full_name(DEFAULT_NAMESPACE)}` (default namespace)")
+        where = "absolute" if s.relative_name.startswith("/") else "under the default namespace"
+        out.append(f"- name: `{s.full_name(DEFAULT_NAMESPACE)}` ({where})")
         out.append(f"- QoS: {_qos(s)}")
         if s.kind == "topic":
             out.append(f"- publishers: {_names(s.publishers)}; subscribers: {_names(s.subscribers)}")

@@ -899,7 +899,8 @@ def encode(schema: Schema, header: dict, segments: Mapping[str, np.ndarray] | No
         if name not in segments:
             raise CodecError("wrong_layout", topic, "segment is missing", name)
         try:
-            arr = np.asarray(segments[name], dtype=np.float32)
+            with np.errstate(over="ignore"):  # float64 beyond float32's range becomes inf: rejected below
+                arr = np.asarray(segments[name], dtype=np.float32)
         except (TypeError, ValueError) as exc:
             raise CodecError("bad_field", topic, f"not numeric data: {exc}", name) from None
         if arr.ndim == 1:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +30,10 @@ def _fmt(v: Any) -> Any:
     if isinstance(v, float):
         return "" if math.isnan(v) else repr(round(v, 6))
     return v
+
+
+def default_run_dir(cfg: Config) -> str:
+    return f"runs/{cfg.variant}-{cfg.env_id.replace('/', '_')}-s{cfg.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
 class RunDir:

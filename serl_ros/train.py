@@ -55,7 +55,8 @@ def _list_params() -> None:
         print(f"{name:24s} {param_type(name).__name__:5s} default={getattr(defaults, name)!r:14s} {param_help(name)}")
 
 
-def _progress(st, cfg, t0: float, frames0: int) -> str:
+def progress_line(st, cfg, t0: float, frames0: int) -> str:
+    """One line per generation, shared by serl-train and the coordinator."""
     pct = 100.0 * st.frames / cfg.total_frames
     elapsed = time.perf_counter() - t0
     rate = (st.frames - frames0) / elapsed if elapsed > 0 else 0.0
@@ -87,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.list_params:
         _list_params()
         return 0
-    from .rundir import RunDir, RunDirError  # torch: only once the arguments parsed
+    from .rundir import RunDir, RunDirError, default_run_dir  # torch: only once the arguments parsed
 
     try:
         if args.generations is not None and args.generations < 1:
@@ -105,8 +106,7 @@ def main(argv: list[str] | None = None) -> int:
                 cfg = cfg.replace(total_frames=overrides["total_frames"])
         else:
             cfg, _system = load_config(args.config or default_config_path(), overrides)
-            stamp = time.strftime("%Y%m%d-%H%M%S")
-            run = RunDir(args.run_dir or f"runs/{cfg.variant}-{cfg.env_id.replace('/', '_')}-s{cfg.seed}-{stamp}")
+            run = RunDir(args.run_dir or default_run_dir(cfg))
             state = None
             run.create(cfg)
     except (ConfigError, RunDirError) as e:
@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         if st.test_score == st.test_score or trainer.done:
             run.plot(title)
         if not args.quiet:
-            print(_progress(st, cfg, t0, frames0), flush=True)
+            print(progress_line(st, cfg, t0, frames0), flush=True)
 
     # A first Ctrl-C (or SIGTERM) finishes the generation, checkpoints and exits; a second one aborts at once.
     stop = {"asked": False}

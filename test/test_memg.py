@@ -373,7 +373,8 @@ def test_eval_cli_rules_synthetic_and_csv(tmp_path, capsys):
     text = capsys.readouterr().out
     lines = [ln for ln in text.splitlines() if ln.startswith("rule ")]
     assert len(lines) == 3 and all("(synthetic profile)" in ln and "±" in ln for ln in lines)
-    rows = list(csv.DictReader(out.open()))
+    with out.open() as f:
+        rows = list(csv.DictReader(f))
     assert [r["member"] for r in rows if r["policy"] == "rule random"] == ["seed 0", "seed 1", "mean", "std"]
     assert all(r["synthetic"] == "True" and r["test_days"] == "125" for r in rows)
 

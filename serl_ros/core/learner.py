@@ -87,26 +87,40 @@ class LearnerCore:
         `learning_starts`), each on a batch of ⌊m·B⌉ from RB_rl and the rest from RB_pop (eq. 24-25), or
         uniform over RB_rl ∪ RB_pop for variants without mixed sampling. `expect_kept`: the accepted
         trajectories that must have arrived first (a caller over a network waits for `missing()` to empty)."""
+        owed = self.admit(frames, expect_kept)
+        loss = self.run_updates(owed, t_frac)
+        return self.report(owed, t_frac, loss)
+
+    def admit(self, frames: int, expect_kept: list[str] = ()) -> int:
+        """Move pending population experience into RB_pop and return the updates owed for the new frames."""
         cfg = self.cfg
         missing = self.missing(list(expect_kept))
         if missing:
             raise RuntimeError(f"learner: accepted trajectories not received yet: {missing[:5]}")
         self._flush()
         n_rl, n_pop = len(self.rb_rl), len(self.rb_pop)
-        m = mixing_ratio(cfg.k, t_frac) if self.mixed else None
-        share = m if self.mixed else n_rl / max(n_rl + n_pop, 1)
         enough = (max(n_rl, n_pop) if self.mixed else n_rl + n_pop) >= cfg.batch_size
         new_frames = frames - self.frames_at_last_train
         self.frames_at_last_train = frames
-        updates = int(round(new_frames * cfg.updates_per_frame)) if frames >= cfg.learning_starts and enough else 0
+        return int(round(new_frames * cfg.updates_per_frame)) if frames >= cfg.learning_starts and enough else 0
+
+    def run_updates(self, n: int, t_frac: float) -> float:
+        """n TD3 updates at the clock t/T = t_frac; returns the last critic loss (nan when n = 0)."""
+        cfg = self.cfg
+        m = mixing_ratio(cfg.k, t_frac) if self.mixed else None
         loss = float("nan")
-        for _ in range(updates):
+        for _ in range(n):
             if self.mixed:
                 b, _ = sample_mixed(self.rb_rl, self.rb_pop, cfg.batch_size, m, self.learn_gen)
             else:
                 b, _ = sample_union(self.rb_rl, self.rb_pop, cfg.batch_size, self.learn_gen)
             loss = self.td3.update(b.obs, b.act, b.rew, b.next_obs, b.done)["critic_loss"]
-        return TrainReport(updates, float(share), float(loss), len(self.rb_rl), len(self.rb_pop))
+        return float(loss)
+
+    def report(self, updates: int, t_frac: float, loss: float) -> TrainReport:
+        n_rl, n_pop = len(self.rb_rl), len(self.rb_pop)
+        share = mixing_ratio(self.cfg.k, t_frac) if self.mixed else n_rl / max(n_rl + n_pop, 1)
+        return TrainReport(updates, float(share), float(loss), n_rl, n_pop)
 
     # ------------------------------------------------------------ the gradient operator
     def gradient_optimize(self, params: np.ndarray) -> np.ndarray:

@@ -175,7 +175,7 @@ class Trainer:
         self.wall_s = 0.0
         self.last_test_score = float("nan")
         self.pending_kept: list[str] = []  # OPM trials accepted at t−1: the learner must hold them at t
-        self.champion = self.learner.actor_params()  # what a test (or a deployment) runs, flat
+        self.champion: np.ndarray | None = None  # what a test (or a deployment) runs, flat; set by step 3
 
     @property
     def t_frac(self) -> float:
@@ -305,7 +305,7 @@ class Trainer:
             "wall_s": self.wall_s,
             "last_test_score": self.last_test_score,
             "pending_kept": list(self.pending_kept),
-            "champion": torch.from_numpy(np.asarray(self.champion, dtype=np.float32).copy()),
+            "champion": torch.from_numpy(np.asarray(self.champion if self.champion is not None else [], dtype=np.float32).copy()),
         }
 
     def load_loop_state(self, d: dict) -> None:
@@ -316,7 +316,7 @@ class Trainer:
         self.wall_s = float(d["wall_s"])
         self.last_test_score = float(d["last_test_score"])
         self.pending_kept = list(d["pending_kept"])
-        self.champion = d["champion"].numpy().copy()
+        self.champion = d["champion"].numpy().copy() if d["champion"].numel() else None
 
     def state_dict(self) -> dict:
         """Everything needed to continue this run exactly; only tensors and plain types (weights_only=True)."""

@@ -1,0 +1,206 @@
+"""What every serl_ros node shares: parameters declared from the one config table, topics built from
+`msg_schemas/` through the codec, drop counters, and a 1 Hz heartbeat on /diagnostics.
+
+Nodes stay thin: they parse parameters, wire topics and services, and call `serl_ros.core`.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+
+from ..codec import CodecError, DropCounter, decode, decode_json, encode, encode_json, load_schemas
+from ..core.config import FIELDS, Config, ConfigError, from_dict, param_help, param_type
+
+_PTYPE = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
+          list: ParameterType.PARAMETER_INTEGER_ARRAY}
+
+# Parameters every node has besides the algorithm's.
+COMMON_PARAMS: dict[str, tuple[Any, str]] = {
+    "namespace": ("/serl", "prefix of every topic and service of this run (two runs can share a ROS domain)"),
+    "run_dir": ("", "run directory (config.yaml, metrics.csv, learning_curve.png, checkpoint.pt)"),
+    "resume": ("", "a checkpoint.pt to load this node's part of the state from"),
+    "heartbeat_period": (1.0, "seconds between heartbeats on /diagnostics"),
+}
+
+
+class SerlNode(Node):
+    """A node of one serl_ros run. Subclasses set ROLE and call `setup()` for their own parameters."""
+
+    ROLE = "node"
+
+    def __init__(self, name: str, extra_params: dict[str, tuple[Any, str]] | None = None):
+        super().__init__(name)
+        for pname, f in FIELDS.items():
+            default = getattr(Config(), pname)
+            default = list(default) if isinstance(default, tuple) else default
+            # dynamic typing: a YAML `1` for a float parameter must not kill the node; from_dict coerces and checks
+            self.declare_parameter(pname, default, ParameterDescriptor(
+                description=param_help(pname), type=_PTYPE[param_type(pname)], dynamic_typing=True))
+        self.extra: dict[str, Any] = {}
+        for pname, (default, desc) in {**COMMON_PARAMS, **(extra_params or {})}.items():
+            self.declare_parameter(pname, default, ParameterDescriptor(description=desc, type=_PTYPE[type(default)]))
+            self.extra[pname] = self.get_parameter(pname).value
+        values = {p: self.get_parameter(p).value for p in FIELDS}
+        try:
+            self.cfg = from_dict(values)
+        except ConfigError as e:
+            self.get_logger().fatal(f"bad parameter: {e}")
+            raise SystemExit(2)
+        self.ns = "/" + str(self.extra["namespace"]).strip("/")
+        self.schemas = load_schemas()
+        self.drops = DropCounter()
+        self.state = "starting"
+        self.counters: dict[str, Any] = {}
+        self.lock = threading.RLock()
+        self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", self.schemas["diagnostics"].qos_profile())
+        self.create_timer(float(self.extra["heartbeat_period"]), self._heartbeat)
+
+    # ------------------------------------------------------------ topics through the codec
+    def topic(self, name: str) -> str:
+        return self.schemas[name].full_name(self.ns)
+
+    def publisher(self, name: str):
+        s = self.schemas[name]
+        pub = self.create_publisher(s.ros_type(), s.full_name(self.ns), s.qos_profile())
+
+        def send(header_or_fields: dict, segments: dict | None = None) -> None:
+            msg = encode(s, header_or_fields, segments) if s.is_multiarray else encode_json(s, header_or_fields)
+            pub.publish(msg)
+
+        return send
+
+    def subscribe(self, name: str, callback: Callable, dims: dict[str, int] | None = None, group=None):
+        """Decode and check every message; a bad one is dropped with one log line and a counter."""
+        s = self.schemas[name]
+
+        def on_msg(msg) -> None:
+            try:
+                if s.is_multiarray:
+                    header, segments = decode(s, msg, dims)
+                    callback(header, segments)
+                else:
+                    callback(decode_json(s, msg))
+            except CodecError as e:
+                self.drop(name, e)
+
+        return self.create_subscription(s.ros_type(), s.full_name(self.ns), on_msg, s.qos_profile(), callback_group=group)
+
+    def drop(self, topic: str, err: CodecError) -> None:
+        self.get_logger().warning(self.drops.record(topic, err))
+
+    # ------------------------------------------------------------ health
+    def health(self) -> dict[str, Any]:
+        """Extra key/values for the heartbeat; subclasses add theirs."""
+        return {}
+
+    def _heartbeat(self) -> None:
+        st = DiagnosticStatus()
+        st.name = f"{self.ns}/{self.get_name()}"
+        st.hardware_id = f"{socket.gethostname()}:{os.getpid()}"
+        st.level = DiagnosticStatus.OK if self.state not in ("failed",) else DiagnosticStatus.ERROR
+        st.message = self.state
+        values = {"role": self.ROLE, "state": self.state, "pid": os.getpid(), **self.counters, **self.health()}
+        values.update(self.drops.as_dict())
+        st.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [st]
+        self._diag.publish(arr)
+
+    def shutdown(self) -> None:
+        """Called once when the node stops (signal or stop command)."""
+
+
+def _namespace_remap(args: list[str]) -> list[str]:
+    """`-p namespace:=X` on the command line also puts the node itself under X (`-r __ns:=X`)."""
+    out = list(args)
+    for i, a in enumerate(args):
+        if a == "-p" and i + 1 < len(args) and args[i + 1].startswith("namespace:="):
+            ns = args[i + 1].split(":=", 1)[1]
+            if ns and "__ns:=" not in " ".join(args):
+                if "--ros-args" not in out:
+                    out.append("--ros-args")
+                out += ["-r", f"__ns:=/{ns.strip('/')}"]
+    return out
+
+
+def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None, threads: int = 3,
+             own_signals: bool = False) -> int:
+    """`main()` of every node: init, spin a multi-threaded executor, stop cleanly on SIGINT/SIGTERM.
+    With `own_signals` the node handles SIGINT/SIGTERM itself (the coordinator: it must still talk to the
+    others after the signal, to checkpoint and stop them)."""
+    from rclpy.signals import SignalHandlerOptions
+
+    argv = _namespace_remap(list(sys.argv if args is None else args))
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO if own_signals else SignalHandlerOptions.ALL)
+    node = None
+    rc = 0
+    try:
+        node = factory()
+        executor = MultiThreadedExecutor(num_threads=threads)
+        executor.add_node(node)
+        node.executor_ref = executor
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except SystemExit as e:
+        rc = int(e.code or 0)
+    finally:
+        if node is not None:
+            try:
+                node.shutdown()
+            finally:
+                node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+def wait_until(predicate: Callable[[], bool], timeout: float | None, stop: Callable[[], bool] = lambda: False,
+               poll: float = 0.002) -> bool:
+    """Poll `predicate` (set by subscription callbacks) until it holds, the timeout passes or `stop()`."""
+    deadline = None if timeout is None else time.monotonic() + timeout
+    while not predicate():
+        if stop() or (deadline is not None and time.monotonic() > deadline):
+            return False
+        time.sleep(poll)
+    return True
+
+
+# ------------------------------------------------------------------ trajectories on the wire
+def rollout_message(result, worker: str) -> tuple[dict, dict]:
+    """A JobResult as the `rollouts` / `kept` header and segments (all episodes concatenated)."""
+    import numpy as np
+
+    eps = result.episodes
+    cat = lambda f: np.concatenate([getattr(e, f) for e in eps])  # noqa: E731
+    header = {"job_id": result.job_id, "generation": result.generation, "kind": result.kind.name.lower(),
+              "index": result.index, "worker": worker, "returns": [e.ret for e in eps],
+              "lengths": [e.length for e in eps], "truncated": [e.truncated for e in eps]}
+    return header, {"obs": cat("obs"), "act": cat("act"), "rew": cat("rew"), "next_obs": cat("next_obs"), "done": cat("done")}
+
+
+def result_from_message(h: dict, seg: dict):
+    """The inverse of `rollout_message` (copies out of the message buffer)."""
+    import numpy as np
+
+    from ..core.rollout import Episode, EpisodeKind, JobResult
+
+    eps, at = [], 0
+    for ret, n, trunc in zip(h["returns"], h["lengths"], h["truncated"]):
+        sl = slice(at, at + n)
+        eps.append(Episode(np.array(seg["obs"][sl]), np.array(seg["act"][sl]), np.array(seg["rew"][sl]).reshape(-1),
+                           np.array(seg["next_obs"][sl]), np.array(seg["done"][sl]).reshape(-1), float(ret), bool(trunc)))
+        at += n
+    return JobResult(h["job_id"], int(h["generation"]), EpisodeKind[h["kind"].upper()], int(h["index"]), eps)

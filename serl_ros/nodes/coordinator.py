@@ -1,0 +1,317 @@
+"""coordinator: the entry point of a run (`ros2 run serl_ros coordinator`).
+
+Owns the run: the configuration (validated like `serl-train`), the run directory (config.yaml, metrics.csv,
+learning_curve.png, checkpoint.pt — the same files `serl-train` writes), the generation clock (one
+`run_generation` command at a time to the evolution node), checkpoints (every stateful node saves its part;
+the coordinator joins them into checkpoint.pt), and supervision (heartbeats on /diagnostics).
+With `spawn:=true` it starts the other nodes as child processes (`workers:=K` rollout workers), found in the
+ament index as `ros2 run` finds them; with `spawn:=false` it waits for nodes started elsewhere.
+
+ROS surface (msg_schemas/): publishes `control`, `status`, `metrics`, `/diagnostics`; subscribes
+`generation_reports`, `checkpoint_acks`, `/diagnostics`; services `pause`, `resume`, `checkpoint`, `stop`
+(std_srvs/Trigger). SIGINT or SIGTERM: finish the generation, checkpoint, stop every child (a second signal
+stops them at once).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import torch
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from std_srvs.srv import Trigger
+
+from ..ament import find_executable
+from ..core.config import to_params_yaml
+from ..core.loop import METRIC_COLUMNS
+from ..rundir import RunDir, RunDirError, default_run_dir
+from ..train import progress_line
+from .common import SerlNode, run_node, wait_until
+
+STATEFUL = ("evolution", "learner")
+REQUIRED = ("evolution", "learner", "experience_filter")
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: get SIGTERM when the coordinator dies, however it dies (no orphans)."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+class Coordinator(SerlNode):
+    ROLE = "coordinator"
+
+    def __init__(self):
+        super().__init__("coordinator", {
+            "spawn": (True, "start the other nodes as child processes (false: wait for nodes started elsewhere)"),
+            "workers": (1, "number of rollout workers to spawn"),
+            "sync_mode": ("strict", "strict (reproduces serl-train) or async (the learner trains while workers roll out)"),
+            "heartbeat_timeout": (5.0, "seconds without a heartbeat after which a node is reported stale"),
+            "start_timeout": (120.0, "seconds to wait for the nodes of the run to appear"),
+        })
+        x = self.extra
+        if x["sync_mode"] not in ("strict", "async"):
+            self.get_logger().fatal(f"parameter 'sync_mode' = {x['sync_mode']!r}: allowed strict, async")
+            raise SystemExit(2)
+        if int(x["workers"]) < 1:
+            self.get_logger().fatal(f"parameter 'workers' = {x['workers']}: must be >= 1")
+            raise SystemExit(2)
+        self.timeout = float(x["heartbeat_timeout"])
+        # the run directory (created, or continued with resume:=DIR)
+        try:
+            if x["resume"]:
+                self.run = RunDir(x["resume"])
+                self.cfg, state = self.run.load_checkpoint()
+                self.generation = int(state["loop"]["generation"])
+                self.frames = int(state["loop"]["frames"])
+                self.run.truncate_metrics(self.generation)
+                self.resume_file = str(self.run.checkpoint_file)
+            else:
+                self.run = RunDir(x["run_dir"] or default_run_dir(self.cfg))
+                self.run.create(self.cfg, {"namespace": self.ns, "sync_mode": x["sync_mode"]})
+                self.generation, self.frames, self.resume_file = 0, 0, ""
+        except RunDirError as e:
+            self.get_logger().fatal(str(e))
+            raise SystemExit(2)
+        self.params_file = self.run.path / "node_params.yaml"
+        self.params_file.write_text(to_params_yaml(self.cfg, {"namespace": self.ns, "sync_mode": x["sync_mode"],
+                                                               "run_dir": str(self.run.path)}))
+        # topics and services
+        self.send_control = self.publisher("control")
+        self.send_status = self.publisher("status")
+        self.send_metrics = self.publisher("metrics")
+        self.reports: dict[int, dict] = {}
+        self.acks: dict[tuple[str, int], dict] = {}
+        self.seen: dict[str, float] = {}
+        self.subscribe("generation_reports", lambda f: self.reports.__setitem__(int(f["generation"]), f["row"]))
+        self.subscribe("checkpoint_acks", lambda f: self.acks.__setitem__((f["node"], int(f["generation"])), f))
+        self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, self.schemas["diagnostics"].qos_profile())
+        self.paused = threading.Event()
+        self.stop_asked = threading.Event()
+        self.checkpoint_asked = threading.Event()
+        for name, handler in (("pause", self.srv_pause), ("resume", self.srv_resume), ("checkpoint", self.srv_checkpoint),
+                              ("stop", self.srv_stop)):
+            self.create_service(Trigger, self.schemas[f"srv_{name}"].full_name(self.ns), handler)
+        self.children: dict[str, subprocess.Popen] = {}
+        if x["spawn"]:
+            self.spawn_all()
+        signal.signal(signal.SIGINT, self.on_signal)
+        signal.signal(signal.SIGTERM, self.on_signal)
+        self.test_score = math.nan
+        threading.Thread(target=self.main_loop, daemon=True).start()
+
+    # ------------------------------------------------------------ children
+    def spawn(self, exe: str, name: str) -> None:
+        args = [str(find_executable("serl_ros", exe)), "--ros-args", "--params-file", str(self.params_file),
+                "-r", f"__ns:={self.ns}", "-r", f"__node:={name}"]
+        if self.resume_file:
+            args += ["-p", f"resume:={self.resume_file}"]
+        log = open(self.run.path / f"{name}.log", "ab")
+        # own session: a terminal's Ctrl-C reaches the coordinator only, which then stops the children in order
+        self.children[name] = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                               preexec_fn=_die_with_parent)
+        log.close()
+
+    def spawn_all(self) -> None:
+        for exe in REQUIRED:
+            self.spawn(exe, exe)
+        for k in range(int(self.extra["workers"])):
+            self.spawn("rollout_worker", f"rollout_worker_{k + 1}")
+
+    def stop_children(self, grace: float = 10.0) -> None:
+        deadline = time.monotonic() + grace
+        for p in self.children.values():
+            if p.poll() is None:
+                try:
+                    p.wait(timeout=max(deadline - time.monotonic(), 0.1))
+                except subprocess.TimeoutExpired:
+                    p.terminate()
+        for p in self.children.values():
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+    # ------------------------------------------------------------ supervision
+    def on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            name = st.name[len(self.ns) + 1:] if st.name.startswith(self.ns + "/") else ""
+            if name and "/" not in name and name != self.get_name():  # nodes' own heartbeats only
+                self.seen[name] = time.monotonic()
+
+    def dead_children(self) -> list[str]:
+        return [n for n, p in self.children.items() if p.poll() is not None]
+
+    def check_children(self) -> None:
+        dead = self.dead_children()
+        if dead:
+            logs = ", ".join(str(self.run.path / f"{n}.log") for n in dead)
+            raise RuntimeError(f"child process(es) {dead} exited (see {logs})")
+
+    def node_states(self) -> dict[str, str]:
+        now = time.monotonic()
+        names = set(self.seen) | set(REQUIRED) | set(self.children)
+        return {n: ("missing" if n not in self.seen else "ok" if now - self.seen[n] < self.timeout else "stale") for n in sorted(names)}
+
+    def health(self) -> dict:
+        return {"generation": self.generation, "frames": self.frames, **{f"node {k}": v for k, v in self.node_states().items()}}
+
+    def _heartbeat(self) -> None:
+        super()._heartbeat()
+        # the coordinator's view of every node: a stale one is an ERROR entry on /diagnostics
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        for n, s in self.node_states().items():
+            st = DiagnosticStatus(name=f"{self.ns}/coordinator/supervision/{n}", hardware_id=self.ns,
+                                  level=DiagnosticStatus.OK if s == "ok" else DiagnosticStatus.ERROR,
+                                  message=f"{n}: {s}" + ("" if s == "ok" else f" (no heartbeat for {self.timeout:.0f} s)"))
+            st.values = [KeyValue(key="node", value=n), KeyValue(key="state", value=s)]
+            arr.status.append(st)
+        self._diag.publish(arr)
+        self.publish_status()
+
+    def publish_status(self, message: str = "") -> None:
+        self.send_status({"state": self.state, "generation": self.generation, "frames": self.frames,
+                          "total_frames": self.cfg.total_frames, "test_score": None if self.test_score != self.test_score else self.test_score,
+                          "nodes": self.node_states(), "message": message})
+
+    def workers_ok(self) -> bool:
+        states = self.node_states()
+        return all(states.get(n) == "ok" for n in REQUIRED) and any(
+            s == "ok" for n, s in states.items() if n.startswith("rollout_worker"))
+
+    # ------------------------------------------------------------ services and signals
+    def srv_pause(self, req, res):
+        self.paused.set()
+        res.success, res.message = True, f"pausing after generation {self.generation + 1}"
+        return res
+
+    def srv_resume(self, req, res):
+        self.paused.clear()
+        res.success, res.message = True, "running"
+        return res
+
+    def srv_checkpoint(self, req, res):
+        self.checkpoint_asked.set()
+        res.success, res.message = True, f"checkpoint after generation {self.generation + 1}"
+        return res
+
+    def srv_stop(self, req, res):
+        self.stop_asked.set()
+        res.success, res.message = True, f"stopping after generation {self.generation + 1} with a checkpoint"
+        return res
+
+    def on_signal(self, signum, frame) -> None:
+        if self.stop_asked.is_set():  # second signal: stop the children now
+            for p in self.children.values():
+                if p.poll() is None:
+                    p.terminate()
+            os._exit(130)
+        self.get_logger().warning(f"signal {signum}: finishing generation {self.generation + 1}, checkpointing, stopping")
+        self.stop_asked.set()
+
+    # ------------------------------------------------------------ the run
+    def checkpoint(self) -> bool:
+        g = self.generation
+        d = self.run.path / ".checkpoint_parts" / f"gen-{g:06d}"
+        pending = [k for k in (self.reports.get(g, {}).get("pending_kept") or "").split(";") if k]
+        self.send_control({"command": "checkpoint", "generation": g, "checkpoint_dir": str(d), "expect_kept": pending})
+        if not wait_until(lambda: all((n, g) in self.acks for n in STATEFUL), 120.0):
+            self.get_logger().error(f"checkpoint of generation {g}: no answer from {[n for n in STATEFUL if (n, g) not in self.acks]}")
+            return False
+        bad = [self.acks[(n, g)] for n in STATEFUL if not self.acks[(n, g)]["ok"]]
+        if bad:
+            self.get_logger().error(f"checkpoint of generation {g} failed: {bad}")
+            return False
+        evo = torch.load(d / "evolution.pt", weights_only=True)
+        learner = torch.load(d / "learner.pt", weights_only=True)
+        self.run.save_checkpoint(self.cfg, {"loop": evo["loop"], "evolution": evo["evolution"], "learner": learner["learner"]})
+        for f in d.iterdir():
+            f.unlink()
+        d.rmdir()
+        self.get_logger().info(f"checkpoint of generation {g}: {self.run.checkpoint_file}")
+        return True
+
+    def main_loop(self) -> None:
+        try:
+            self._main_loop()
+        except Exception as e:  # report and stop the run rather than hang
+            self.state = "failed"
+            self.get_logger().error(f"coordinator failed: {type(e).__name__}: {e}")
+            self.publish_status(str(e))
+        finally:
+            self.send_control({"command": "stop", "generation": self.generation, "checkpoint_dir": ""})
+            time.sleep(0.5)
+            self.stop_children()
+            self.executor_ref.shutdown()
+
+    def _main_loop(self) -> None:
+        cfg = self.cfg
+        self.get_logger().info(f"{cfg.variant} on {cfg.env_id}, seed {cfg.seed}, {cfg.total_frames:,} frames, "
+                               f"sync_mode {self.extra['sync_mode']} -> {self.run.path}")
+        if not wait_until(lambda: self.workers_ok() or bool(self.dead_children()), float(self.extra["start_timeout"]),
+                          self.stop_asked.is_set) or self.dead_children():
+            self.check_children()
+            raise RuntimeError(f"nodes not up after {self.extra['start_timeout']:.0f} s: {self.node_states()}")
+        self.state = "running"
+        t0, frames0, last_ckpt = time.perf_counter(), self.frames, time.monotonic()
+        done = self.frames >= cfg.total_frames
+        while not done and not self.stop_asked.is_set():
+            if self.paused.is_set():
+                self.state = "paused"
+                time.sleep(0.1)
+                continue
+            self.state = "running"
+            g = self.generation + 1
+            self.send_control({"command": "run_generation", "generation": g, "checkpoint_dir": ""})
+            while not wait_until(lambda: g in self.reports, 1.0):
+                if any(n in self.dead_children() for n in REQUIRED):
+                    self.check_children()
+                states = self.node_states()
+                for n in REQUIRED:
+                    if states.get(n) != "ok":
+                        raise RuntimeError(f"node {n} is {states.get(n)} during generation {g}; continue the run with "
+                                           f"resume:={self.run.path} from its last checkpoint")
+            row = self.reports[g]
+            self.generation, self.frames = g, int(row["frames"])
+            metrics = {k: (math.nan if row.get(k) is None else row[k]) for k in METRIC_COLUMNS}
+            self.run.append_metrics(metrics)
+            self.send_metrics({"generation": g, "row": {k: row.get(k) for k in METRIC_COLUMNS}})
+            done = bool(row["done"])
+            if metrics["test_score"] == metrics["test_score"]:
+                self.test_score = metrics["test_score"]
+                self.run.plot(f"{cfg.variant} on {cfg.env_id} (seed {cfg.seed}, node system)")
+            print(progress_line(SimpleNamespace(**metrics), cfg, t0, frames0), flush=True)
+            if row.get("workers_lost"):
+                self.get_logger().warning(f"rollout workers lost so far: {row['workers_lost']}")
+            due = (cfg.checkpoint_every and g % cfg.checkpoint_every == 0) or time.monotonic() - last_ckpt >= cfg.checkpoint_seconds
+            if due or done or self.checkpoint_asked.is_set() or self.stop_asked.is_set():
+                self.checkpoint_asked.clear()
+                if self.checkpoint():
+                    last_ckpt = time.monotonic()
+        if self.generation and not done and not (self.run.checkpoint_file.exists() and
+                                                 torch.load(self.run.checkpoint_file, weights_only=True)["trainer"]["loop"]["generation"] == self.generation):
+            self.checkpoint()
+        self.run.plot(f"{cfg.variant} on {cfg.env_id} (seed {cfg.seed}, node system)")
+        self.state = "done" if done else "stopping"
+        self.publish_status(f"final test score {self.test_score:.1f}" if done else f"stopped; continue with resume:={self.run.path}")
+        print(f"coordinator: {self.state} after generation {self.generation}: {self.run.path}", flush=True)
+
+
+def main(args=None) -> int:
+    return run_node(Coordinator, args, own_signals=True)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

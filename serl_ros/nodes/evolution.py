@@ -1,0 +1,280 @@
+"""evolution: the population, the PPO operator selector, OPM and synchronization, and the generation loop.
+
+It runs `serl_ros.core.loop.Trainer` — the same loop as `serl-train` — with three proxies instead of the
+in-process parts: rollout workers (jobs out on `jobs`, results back on `rollouts`; a job whose worker goes
+silent is given to another one, a late duplicate result is ignored), the learner (`learner_requests` /
+`learner_reports`, `go_requests` / `go_results`, `rl_actor`) and the experience filter (`filter_decisions`).
+
+ROS surface (msg_schemas/): subscribes `rollouts`, `filter_decisions`, `learner_reports`, `go_results`,
+`rl_actor`, `control`, `/diagnostics` (to know the workers); publishes `jobs`, `learner_requests`,
+`go_requests`, `generation_reports`, `checkpoint_acks`; heartbeat on `/diagnostics`.
+One generation runs per `run_generation` command from the coordinator.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+
+from ..core.learner import TrainReport
+from ..core.loop import Trainer, shapes_for
+from .common import SerlNode, result_from_message, run_node, wait_until
+
+
+class RemoteExecutor:
+    """Runs jobs on the rollout workers that are alive (heard on /diagnostics within `worker_timeout`)."""
+
+    def __init__(self, node: "EvolutionNode", worker_timeout: float, in_flight: int = 2):
+        self.node, self.timeout, self.in_flight = node, worker_timeout, in_flight
+        self.workers: dict[str, float] = {}  # name → last heartbeat (monotonic)
+        self.results: dict[str, object] = {}
+        self.wanted: set[str] = set()
+        self.completed: set[str] = set()
+        self.lost: list[str] = []
+        self.duplicates = 0
+        self.send = node.publisher("jobs")
+
+    def heartbeat(self, name: str) -> None:
+        self.workers[name] = time.monotonic()
+
+    def alive(self) -> list[str]:
+        now = time.monotonic()
+        return sorted(w for w, t in self.workers.items() if now - t < self.timeout)
+
+    def on_result(self, h: dict, seg: dict) -> None:
+        with self.node.lock:
+            jid = h["job_id"]
+            if jid in self.wanted and jid not in self.results:
+                self.results[jid] = result_from_message(h, seg)
+            elif jid in self.results or jid in self.completed:
+                self.duplicates += 1  # a reassigned job's late first result: ignored
+
+    def _publish(self, job, worker: str) -> None:
+        self.send({"job_id": job.job_id, "seed": job.seed, "generation": job.generation, "kind": job.kind.name.lower(),
+                   "index": job.index, "episodes": job.episodes, "noise": job.noise, "worker": worker,
+                   "seed_generation": job.seed_generation}, {"params": job.params})
+
+    def run(self, jobs: list) -> list:
+        node = self.node
+        with node.lock:
+            self.wanted |= {j.job_id for j in jobs}
+        todo = list(jobs)
+        assigned: dict[str, tuple[str, object]] = {}  # job_id → (worker, job)
+        while True:
+            with node.lock:
+                done = all(j.job_id in self.results for j in jobs)
+            if done or node.stopping.is_set():
+                break
+            alive = set(self.alive())
+            for jid, (w, job) in list(assigned.items()):
+                if jid in self.results:
+                    del assigned[jid]
+                elif w not in alive:  # its worker went silent: give the job to another one
+                    del assigned[jid]
+                    todo.insert(0, job)
+                    if w not in self.lost:
+                        self.lost.append(w)
+                        node.get_logger().error(f"rollout worker {w} lost (no heartbeat for {self.timeout:.0f} s); "
+                                                f"its jobs go to {sorted(alive) or 'the next worker that appears'}")
+            load = {w: 0 for w in alive}
+            for w, _ in assigned.values():
+                if w in load:
+                    load[w] += 1
+            while todo and load and min(load.values()) < self.in_flight:
+                w = min(load, key=lambda x: (load[x], x))
+                job = todo.pop(0)
+                assigned[job.job_id] = (w, job)
+                load[w] += 1
+                self._publish(job, w)
+            time.sleep(0.001)
+        with node.lock:
+            out = [self.results.pop(j.job_id) for j in jobs if j.job_id in self.results]
+            self.wanted -= {j.job_id for j in jobs}
+            self.completed |= {r.job_id for r in out}
+        if len(out) != len(jobs):
+            raise RuntimeError("stopped while jobs were running")
+        return out
+
+
+class RemoteLearner:
+    """The learner node, through its request and report topics."""
+
+    def __init__(self, node: "EvolutionNode"):
+        self.node = node
+        self.send_request = node.publisher("learner_requests")
+        self.send_go = node.publisher("go_requests")
+        self.actor: np.ndarray | None = None
+        self.actor_version = -1
+        self.expected_version = 0
+        self.reports: dict[str, dict] = {}
+        self.go_results: dict[str, np.ndarray] = {}
+        self.expect_rl: list[str] = []
+        self.total_updates = 0
+        self.n = 0
+
+    def on_actor(self, h: dict, seg: dict) -> None:
+        with self.node.lock:
+            if h["version"] >= self.actor_version:
+                self.actor_version, self.actor = int(h["version"]), np.array(seg["params"].reshape(-1))
+
+    def on_report(self, f: dict) -> None:
+        with self.node.lock:
+            self.reports[f["request_id"]] = f
+
+    def on_go(self, h: dict, seg: dict) -> None:
+        with self.node.lock:
+            self.go_results[h["request_id"]] = np.array(seg["params"].reshape(-1))
+
+    def _wait(self, pred) -> None:
+        if not wait_until(pred, None, self.node.stopping.is_set):
+            raise RuntimeError("stopped while waiting for the learner")
+
+    def actor_params(self) -> np.ndarray:
+        self._wait(lambda: self.actor_version >= self.expected_version)
+        return self.actor
+
+    def add_rl(self, results: list) -> None:
+        self.expect_rl = [r.job_id for r in results]
+
+    def train(self, frames: int, t_frac: float, expect_kept: list[str] = ()) -> TrainReport:
+        self.n += 1
+        rid = f"train-{self.node.trainer.generation}-{self.n}"
+        self.send_request({"request_id": rid, "op": "train", "generation": self.node.trainer.generation, "frames": frames,
+                           "t_frac": t_frac, "expect_kept": list(expect_kept), "expect_rl": self.expect_rl})
+        self._wait(lambda: rid in self.reports)
+        with self.node.lock:
+            f = self.reports.pop(rid)
+        self.expected_version = int(f["actor_version"])
+        self.total_updates = int(f["total_updates"])
+        loss = f["critic_loss"]
+        return TrainReport(int(f["updates"]), float(f["m"]) if f["m"] is not None else math.nan,
+                           math.nan if loss is None else float(loss), int(f["rb_rl"]), int(f["rb_pop"]))
+
+    def gradient_optimize_many(self, requests: list[tuple[int, np.ndarray]]) -> list[np.ndarray]:
+        g = self.node.trainer.generation
+        ids = []
+        for j, params in requests:
+            rid = f"go-{g}-{j}"
+            ids.append(rid)
+            self.send_go({"request_id": rid, "generation": g, "index": j}, {"params": params})
+        self._wait(lambda: all(r in self.go_results for r in ids))
+        with self.node.lock:
+            return [self.go_results.pop(r) for r in ids]
+
+    @property
+    def trained(self) -> bool:
+        return self.total_updates > 0
+
+
+class RemoteFilter:
+    """The experience-filter node's decisions (it forwards accepted trajectories to the learner itself)."""
+
+    def __init__(self, node: "EvolutionNode"):
+        self.node = node
+        self.decisions: dict[str, bool] = {}
+
+    def on_decisions(self, f: dict) -> None:
+        with self.node.lock:
+            for d in f["decisions"]:
+                self.decisions[d["job_id"]] = bool(d["accepted"])
+
+    def decide(self, generation: int, phase: str, results: list, best: float) -> np.ndarray:
+        ids = [r.job_id for r in results]
+        if not wait_until(lambda: all(i in self.decisions for i in ids), None, self.node.stopping.is_set):
+            raise RuntimeError("stopped while waiting for the experience filter")
+        with self.node.lock:
+            return np.array([self.decisions.pop(i) for i in ids], dtype=bool)
+
+
+class EvolutionNode(SerlNode):
+    ROLE = "evolution"
+
+    def __init__(self):
+        super().__init__("evolution", {"worker_timeout": (5.0, "seconds without a heartbeat after which a rollout worker is lost")})
+        self.stopping = threading.Event()
+        self.remote_jobs = RemoteExecutor(self, float(self.extra["worker_timeout"]))
+        self.learner = RemoteLearner(self)
+        self.filter = RemoteFilter(self)
+        self.trainer = Trainer(self.cfg, self.remote_jobs, self.learner, self.filter, shapes=shapes_for(self.cfg))
+        if self.extra["resume"]:
+            state = torch.load(self.extra["resume"], weights_only=True)["trainer"]
+            self.trainer.load_loop_state(state["loop"])
+            self.trainer.evolution.load_state_dict(state["evolution"])
+            self.get_logger().info(f"resumed from {self.extra['resume']} at generation {self.trainer.generation}")
+        s = self.trainer.shapes
+        self.send_report = self.publisher("generation_reports")
+        self.send_ack = self.publisher("checkpoint_acks")
+        self.subscribe("rollouts", self.remote_jobs.on_result, {"obs_dim": s.obs_dim, "act_dim": s.act_dim})
+        self.subscribe("filter_decisions", self.filter.on_decisions)
+        self.subscribe("learner_reports", self.learner.on_report)
+        self.subscribe("go_results", self.learner.on_go, {"n_params": s.n_params})
+        self.subscribe("rl_actor", self.learner.on_actor, {"n_params": s.n_params})
+        self.subscribe("control", self.on_control)
+        self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, self.schemas["diagnostics"].qos_profile())
+        self.busy = False
+        self.state = "ready"
+
+    def on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if values.get("role") == "rollout_worker" and st.name.startswith(self.ns + "/"):
+                self.remote_jobs.heartbeat(st.name[len(self.ns) + 1:])
+
+    def on_control(self, f: dict) -> None:
+        cmd = f["command"]
+        if cmd == "run_generation" and not self.busy and int(f["generation"]) == self.trainer.generation + 1:
+            self.busy = True
+            threading.Thread(target=self._generation, daemon=True).start()
+        elif cmd == "checkpoint":
+            threading.Thread(target=self._checkpoint, args=(f,), daemon=True).start()
+        elif cmd == "stop":
+            self.stopping.set()
+            threading.Thread(target=lambda: (time.sleep(0.2), self.executor_ref.shutdown()), daemon=True).start()
+
+    def _generation(self) -> None:
+        try:
+            self.state = f"generation {self.trainer.generation + 1}"
+            st = self.trainer.step()
+            row = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in st.row().items()}
+            row["pending_kept"] = ";".join(self.trainer.pending_kept)
+            row["workers_lost"] = ";".join(self.remote_jobs.lost)
+            row["done"] = int(self.trainer.done)
+            self.send_report({"generation": st.generation, "row": row})
+            self.state = "ready"
+        except RuntimeError as e:
+            if not self.stopping.is_set():
+                self.state = "failed"
+                self.get_logger().error(f"generation failed: {e}")
+        finally:
+            self.busy = False
+
+    def _checkpoint(self, f: dict) -> None:
+        path = Path(f["checkpoint_dir"]) / "evolution.pt"
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            torch.save({"loop": self.trainer.loop_state(), "evolution": self.trainer.evolution.state_dict()}, path.with_suffix(".tmp"))
+            path.with_suffix(".tmp").replace(path)
+            self.send_ack({"node": "evolution", "generation": f["generation"], "path": str(path), "ok": True, "error": ""})
+        except Exception as e:
+            self.send_ack({"node": "evolution", "generation": f["generation"], "path": str(path), "ok": False, "error": str(e)})
+
+    def health(self) -> dict:
+        return {"generation": self.trainer.generation, "frames": self.trainer.frames, "workers": ",".join(self.remote_jobs.alive()),
+                "workers_lost": ",".join(self.remote_jobs.lost), "duplicate_results": self.remote_jobs.duplicates}
+
+    def shutdown(self) -> None:
+        self.stopping.set()
+
+
+def main(args=None) -> int:
+    return run_node(EvolutionNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

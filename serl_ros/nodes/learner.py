@@ -1,0 +1,170 @@
+"""learner: TD3, RB_rl and RB_pop, dynamic mixed sampling, and the gradient operator (`serl_ros.core.learner`).
+
+ROS surface (msg_schemas/): subscribes `rollouts` (the RL agent's kinds), `kept`, `learner_requests`,
+`go_requests`, `control`; publishes `learner_reports`, `go_results`, `rl_actor` (after every training step:
+the actor that synchronization copies), `checkpoint_acks`; heartbeat on `/diagnostics`.
+
+`sync_mode:=strict` trains exactly the updates owed when a train request arrives, after the data it names
+has arrived, so results equal `serl-train`'s. `sync_mode:=async` answers at once and trains in the
+background, between other requests, while the workers roll out.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from pathlib import Path
+
+import torch
+
+from ..core.loop import make_learner, shapes_for
+from .common import SerlNode, result_from_message, run_node, wait_until
+
+
+class LearnerNode(SerlNode):
+    ROLE = "learner"
+    CHUNK = 16  # async: updates between looks at the request queue
+
+    def __init__(self):
+        super().__init__("learner", {"sync_mode": ("strict", "strict (reproduces serl-train) or async (trains while workers roll out)")})
+        self.mode = str(self.extra["sync_mode"])
+        self.shapes = shapes_for(self.cfg)
+        self.core = make_learner(self.cfg, self.shapes)
+        if self.extra["resume"]:
+            state = torch.load(self.extra["resume"], weights_only=True)
+            self.core.load_state_dict(state["trainer"]["learner"])
+            self.get_logger().info(f"resumed from {self.extra['resume']}")
+        self.rl_results: dict[str, object] = {}
+        self.requests: queue.Queue = queue.Queue()
+        self.version = 0
+        self.owed = 0  # async: updates owed for the frames reported so far
+        self.t_frac = 0.0
+        self.send_report = self.publisher("learner_reports")
+        self.send_go = self.publisher("go_results")
+        self.send_actor = self.publisher("rl_actor")
+        self.send_ack = self.publisher("checkpoint_acks")
+        dims = {"obs_dim": self.shapes.obs_dim, "act_dim": self.shapes.act_dim}
+        self.subscribe("rollouts", self.on_rollout, dims)
+        self.subscribe("kept", self.on_kept, dims)
+        self.subscribe("learner_requests", lambda f: self.requests.put(("train", f)))
+        self.subscribe("go_requests", lambda h, s: self.requests.put(("go", (h, s))), {"n_params": self.shapes.n_params})
+        self.subscribe("control", self.on_control)
+        self._stop = threading.Event()
+        self.publish_actor(generation=0)
+        threading.Thread(target=self._work, daemon=True).start()
+        self.state = "ready"
+
+    # ------------------------------------------------------------ data in
+    def on_rollout(self, h: dict, seg: dict) -> None:
+        if h["kind"] in ("rl", "rl_eval"):
+            with self.lock:
+                self.rl_results.setdefault(h["job_id"], result_from_message(h, seg))
+
+    def on_kept(self, h: dict, seg: dict) -> None:
+        with self.lock:
+            self.core.queue_population(result_from_message(h, seg))
+
+    def on_control(self, f: dict) -> None:
+        if f["command"] == "checkpoint":
+            self.requests.put(("checkpoint", f))
+        elif f["command"] == "stop":
+            self.requests.put(("stop", f))
+
+    def publish_actor(self, generation: int) -> None:
+        self.send_actor({"version": self.version, "updates": self.core.td3.total_updates, "generation": generation},
+                        {"params": self.core.actor_params()})
+
+    # ------------------------------------------------------------ work
+    def _wait_for(self, expect_rl: list[str], expect_kept: list[str]) -> bool:
+        def ready() -> bool:
+            with self.lock:
+                return all(j in self.rl_results for j in expect_rl) and not self.core.missing(expect_kept)
+
+        while not wait_until(ready, 10.0, self._stop.is_set):
+            if self._stop.is_set():
+                return False
+            with self.lock:
+                self.get_logger().warning(
+                    f"waiting for data: rl {[j for j in expect_rl if j not in self.rl_results]}, kept {self.core.missing(expect_kept)[:5]}")
+        return True
+
+    def _train(self, f: dict) -> None:
+        if not self._wait_for(f["expect_rl"], f["expect_kept"]):
+            return
+        with self.lock:
+            self.core.add_rl([self.rl_results.pop(j) for j in f["expect_rl"]])
+            owed = self.core.admit(int(f["frames"]), f["expect_kept"])
+        self.t_frac = float(f["t_frac"])
+        if self.mode == "strict":
+            loss = self.core.run_updates(owed, self.t_frac)
+            rep = self.core.report(owed, self.t_frac, loss)
+        else:
+            self.owed += owed
+            rep = self.core.report(self.counters.pop("updates_since_report", 0), self.t_frac, float("nan"))
+        self.version += 1
+        self.publish_actor(int(f["generation"]))
+        self.send_report({"request_id": f["request_id"], "op": "train", "generation": f["generation"], "updates": rep.updates,
+                          "m": rep.m, "critic_loss": None if rep.critic_loss != rep.critic_loss else rep.critic_loss,
+                          "rb_rl": rep.rb_rl, "rb_pop": rep.rb_pop, "actor_version": self.version,
+                          "total_updates": self.core.td3.total_updates})
+
+    def _go(self, h: dict, seg: dict) -> None:
+        params = self.core.gradient_optimize(seg["params"].reshape(-1))
+        self.send_go({"request_id": h["request_id"], "generation": h["generation"], "index": h["index"], "mean_q": None},
+                     {"params": params})
+
+    def _checkpoint(self, f: dict) -> None:
+        if not self._wait_for([], f.get("expect_kept") or []):
+            return
+        if self.owed:  # async: the frames reported so far are trained on before the state is kept
+            self.core.run_updates(self.owed, self.t_frac)
+            self.owed = 0
+        path = Path(f["checkpoint_dir"]) / "learner.pt"
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with self.lock:
+                state = self.core.state_dict()
+            torch.save({"learner": state, "generation": f["generation"]}, path.with_suffix(".tmp"))
+            path.with_suffix(".tmp").replace(path)
+            self.send_ack({"node": "learner", "generation": f["generation"], "path": str(path), "ok": True, "error": ""})
+        except Exception as e:  # report, do not die: the coordinator decides
+            self.send_ack({"node": "learner", "generation": f["generation"], "path": str(path), "ok": False, "error": str(e)})
+
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            try:
+                what, f = self.requests.get(timeout=0.01 if self.owed else 0.1)
+            except queue.Empty:
+                if self.owed:  # async: train in the background between requests
+                    n = min(self.owed, self.CHUNK)
+                    self.core.run_updates(n, self.t_frac)
+                    self.owed -= n
+                    self.counters["updates_since_report"] = self.counters.get("updates_since_report", 0) + n
+                continue
+            self.state = f"busy: {what}"
+            if what == "train":
+                self._train(f)
+            elif what == "go":
+                self._go(*f)
+            elif what == "checkpoint":
+                self._checkpoint(f)
+            elif what == "stop":
+                self._stop.set()
+                threading.Thread(target=lambda: (time.sleep(0.2), self.executor_ref.shutdown()), daemon=True).start()
+            self.state = "ready"
+
+    def health(self) -> dict:
+        return {"total_updates": self.core.td3.total_updates, "rb_rl": len(self.core.rb_rl), "rb_pop": len(self.core.rb_pop),
+                "owed": self.owed, "mode": self.mode}
+
+    def shutdown(self) -> None:
+        self._stop.set()
+
+
+def main(args=None) -> int:
+    return run_node(LearnerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

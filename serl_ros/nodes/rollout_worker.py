@@ -1,0 +1,67 @@
+"""rollout_worker: runs evaluation jobs (actor parameters + episode seeds) and publishes the trajectories.
+
+ROS surface (msg_schemas/): subscribes `jobs` (only those addressed to this node's name); publishes
+`rollouts`; heartbeat on `/diagnostics`. Knows nothing of evolution or TD3: `serl_ros.core.rollout.run_job`.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+
+from ..core.envs import make_env
+from ..core.loop import shapes_for
+from ..core.rollout import EpisodeKind, Job, run_job
+from .common import SerlNode, rollout_message, run_node
+
+
+class RolloutWorker(SerlNode):
+    ROLE = "rollout_worker"
+
+    def __init__(self):
+        super().__init__("rollout_worker")
+        self.shapes = shapes_for(self.cfg)
+        self.env = make_env(self.cfg.env_id, max_episode_steps=self.cfg.max_episode_steps or None)
+        self.jobs: queue.Queue = queue.Queue()
+        self.seen: set[str] = set()
+        self.send_rollout = self.publisher("rollouts")
+        dims = {"n_params": self.shapes.n_params}
+        self.subscribe("jobs", self.on_job, dims)
+        self.counters.update(jobs_done=0, frames=0)
+        self._stop = threading.Event()
+        threading.Thread(target=self._work, daemon=True).start()
+        self.state = "ready"
+
+    def on_job(self, h: dict, seg: dict) -> None:
+        if h["worker"] != self.get_name() or h["job_id"] in self.seen:
+            return
+        self.seen.add(h["job_id"])
+        self.jobs.put(Job(h["job_id"], int(h["seed"]), int(h["generation"]), EpisodeKind[h["kind"].upper()], int(h["index"]),
+                          int(h["episodes"]), float(h["noise"]), seg["params"].reshape(-1), int(h["seed_generation"])))
+
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            try:
+                job = self.jobs.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.state = f"running {job.job_id}"
+            r = run_job(self.env, job, self.shapes)
+            self.send_rollout(*rollout_message(r, self.get_name()))
+            self.counters["jobs_done"] += 1
+            self.counters["frames"] += r.frames
+            self.state = "ready"
+
+    def health(self) -> dict:
+        return {"queued": self.jobs.qsize()}
+
+    def shutdown(self) -> None:
+        self._stop.set()
+
+
+def main(args=None) -> int:
+    return run_node(RolloutWorker, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,716 @@
+"""serl_ros.codec against msg_schemas/: every schema loads, round trips, and every rejection reason."""
+
+from __future__ import annotations
+
+import array
+import dataclasses
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import Float32MultiArray, String
+
+from serl_ros import codec
+from serl_ros.codec import CodecError, FieldSpec, Schema
+
+# rosidl's type support imports lark, which imports the deprecated sre_parse (third-party, harmless)
+pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+SCHEMA_DIR = REPO_ROOT / "msg_schemas"
+SCHEMAS = codec.load_schemas(SCHEMA_DIR)
+MULTIARRAY = sorted(n for n, s in SCHEMAS.items() if s.is_multiarray)
+JSON = sorted(n for n, s in SCHEMAS.items() if s.is_json)
+DIMS = {"obs_dim": 3, "act_dim": 2, "n_params": 11}
+
+EXPECTED_TOPICS = {
+    "jobs", "rollouts", "kept", "filter_decisions", "learner_requests", "learner_reports", "go_requests",
+    "go_results", "rl_actor", "generation_reports", "control", "checkpoint_acks", "status", "metrics",
+    "diagnostics",
+}  # fmt: skip
+EXPECTED_SERVICES = {"srv_pause", "srv_resume", "srv_checkpoint", "srv_stop"}
+
+
+# ------------------------------------------------------------------------------------- example messages
+
+
+def example_value(spec: FieldSpec):
+    """A valid value for ``spec``, built from its type and constraints."""
+    elem = spec.element_type
+    if spec.type == "list[dict]":
+        item = example_record(spec.items) if spec.items is not None else {"key": 1, "nested": [1.5, "x", None]}
+        return [item, item]
+    if spec.type == "dict":
+        if spec.values is not None:
+            return {"node_a": example_value(spec.values), "node_b": example_value(spec.values)}
+        return {"fitness_best": 1.5, "operator_sub1": "opm", "synced": True, "test_score": None, "n": 3}
+    if elem is not None:
+        n = max(spec.min_items or 0, 2)
+        if spec.max_items is not None:
+            n = min(n, spec.max_items)
+        return [_scalar(spec, elem, i) for i in range(n)]
+    return _scalar(spec, spec.type, 0)
+
+
+def _scalar(spec: FieldSpec, elem: str, i: int):
+    if spec.enum is not None:
+        return spec.enum[(len(spec.enum) - 1 + i) % len(spec.enum)]
+    if elem == "str":
+        return f"value_{i}"
+    if elem == "bool":
+        return i % 2 == 0
+    lo = spec.min if spec.min is not None else -2
+    hi = spec.max if spec.max is not None else lo + 10
+    if elem == "int":
+        return int(min(hi, lo + 3 + i))
+    return float(lo + (hi - lo) * 0.25 + 0.125 * i) if spec.max is not None else float(lo) + 1.625 + i
+
+
+def example_record(fields) -> dict:
+    return {name: example_value(spec) for name, spec in fields.items()}
+
+
+def example_segments(schema: Schema, header: dict, rng=None) -> dict[str, np.ndarray]:
+    rng = rng or np.random.default_rng(0)
+    rows_of = {symbol: sum(header[field]) for symbol, field in schema.rows_sum.items()}
+    out = {}
+    for name, seg in schema.segments.items():
+        rows = seg.rows if isinstance(seg.rows, int) else rows_of.setdefault(seg.rows, 7)
+        cols = seg.columns if isinstance(seg.columns, int) else DIMS[seg.columns]
+        out[name] = rng.standard_normal((rows, cols)).astype(np.float32)
+    return out
+
+
+def example(name: str):
+    schema = SCHEMAS[name]
+    header = example_record(schema.fields)
+    return schema, header, example_segments(schema, header) if schema.is_multiarray else None
+
+
+def jobs_msg(**overrides) -> tuple[Schema, Float32MultiArray]:
+    schema, header, segments = example("jobs")
+    header.update(overrides)
+    return schema, codec.encode(schema, header, segments)
+
+
+def rollouts_example(lengths=(3, 4)):
+    schema = SCHEMAS["rollouts"]
+    n = len(lengths)
+    header = dict(job_id="g1-e0", generation=1, kind="evaluate", index=0, worker="rollout_worker_0",
+                  returns=[1.5] * n, lengths=list(lengths), truncated=[False] * n)  # fmt: skip
+    return schema, header, example_segments(schema, header)
+
+
+def reason_of(fn, *args, **kwargs) -> str:
+    with pytest.raises(CodecError) as info:
+        fn(*args, **kwargs)
+    return info.value.reason
+
+
+# ----------------------------------------------------------------------------------------- schema files
+
+
+def test_every_schema_file_loads():
+    stems = {p.stem for p in SCHEMA_DIR.glob("*.yaml")}
+    assert set(SCHEMAS) == stems == EXPECTED_TOPICS | EXPECTED_SERVICES
+    for name, schema in SCHEMAS.items():
+        assert schema.name == name and schema.version == 1
+        assert schema.kind == ("service" if name.startswith("srv_") else "topic")
+        assert schema.description and all(f.description for f in schema.fields.values())
+
+
+def test_default_directory_is_this_tree():
+    assert codec.default_schema_dir() == SCHEMA_DIR
+    assert set(codec.load_schemas()) == set(SCHEMAS)
+
+
+@pytest.mark.parametrize("name", sorted(SCHEMAS))
+def test_type_strings_import(name: str):
+    schema = SCHEMAS[name]
+    cls = schema.ros_type()
+    assert isinstance(cls, type) and cls.__name__ == schema.type.rsplit("/", 1)[1]
+    if schema.kind == "service":
+        assert hasattr(cls, "Request") and hasattr(cls, "Response")
+    else:
+        cls()  # a message class
+
+
+def test_names_and_types_match_the_contract():
+    assert SCHEMAS["jobs"].full_name() == "/serl/jobs"
+    assert SCHEMAS["jobs"].full_name("/run2") == "/run2/jobs" == SCHEMAS["jobs"].full_name("run2/")
+    assert SCHEMAS["rollouts"].full_name("/a/b") == "/a/b/rollouts"
+    assert SCHEMAS["diagnostics"].full_name("/run2") == "/diagnostics"
+    assert SCHEMAS["diagnostics"].type == "diagnostic_msgs/msg/DiagnosticArray"
+    assert {s.full_name() for n, s in SCHEMAS.items() if n.startswith("srv_")} == {
+        "/serl/pause", "/serl/resume", "/serl/checkpoint", "/serl/stop"}  # fmt: skip
+    assert all(SCHEMAS[n].type == "std_srvs/srv/Trigger" and SCHEMAS[n].server == "coordinator"
+               for n in EXPECTED_SERVICES)  # fmt: skip
+    for n in MULTIARRAY:
+        assert SCHEMAS[n].type == "std_msgs/msg/Float32MultiArray"
+    for n in JSON:
+        assert SCHEMAS[n].type == "std_msgs/msg/String"
+    assert set(MULTIARRAY) == {"jobs", "rollouts", "kept", "go_requests", "go_results", "rl_actor"}
+    assert list(SCHEMAS["rollouts"].segments) == ["obs", "act", "rew", "next_obs", "done"]
+    assert list(SCHEMAS["kept"].segments) == ["obs", "act", "rew", "next_obs", "done"]
+    with pytest.raises(ValueError):
+        SCHEMAS["jobs"].full_name("/bad name")
+
+
+def test_qos_profiles():
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
+
+    for name, schema in SCHEMAS.items():
+        q = schema.qos_profile()
+        assert q.reliability == ReliabilityPolicy.RELIABLE
+        if name in ("status", "metrics", "diagnostics", "rl_actor") or schema.kind == "service":
+            continue
+        assert q.history == HistoryPolicy.KEEP_ALL and q.durability == DurabilityPolicy.VOLATILE, name
+    status = SCHEMAS["status"].qos_profile()
+    assert (status.history, status.depth, status.durability) == (
+        HistoryPolicy.KEEP_LAST, 1, DurabilityPolicy.TRANSIENT_LOCAL)  # fmt: skip
+    assert (SCHEMAS["metrics"].qos_profile().history, SCHEMAS["metrics"].qos_profile().depth) == (
+        HistoryPolicy.KEEP_LAST, 100)  # fmt: skip
+    rl = SCHEMAS["rl_actor"].qos_profile()  # a late subscriber gets the latest actor
+    assert (rl.history, rl.depth, rl.durability) == (HistoryPolicy.KEEP_LAST, 1, DurabilityPolicy.TRANSIENT_LOCAL)
+    diag = SCHEMAS["diagnostics"].qos_profile()
+    assert (diag.history, diag.depth, diag.durability) == (HistoryPolicy.KEEP_LAST, 10, DurabilityPolicy.VOLATILE)
+
+
+def test_schemas_are_immutable():
+    schema = SCHEMAS["jobs"]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        schema.version = 2  # type: ignore[misc]
+    with pytest.raises(TypeError):
+        schema.fields["x"] = schema.fields["job_id"]  # type: ignore[index]
+
+
+def _mutated(tmp_path: Path, mutate, name: str = "jobs") -> Path:
+    folder = tmp_path / "schemas"
+    folder.mkdir()
+    data = yaml.safe_load((SCHEMA_DIR / f"{name}.yaml").read_text())
+    mutate(data)
+    (folder / f"{name}.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    return folder
+
+
+@pytest.mark.parametrize(
+    "mutate,key",
+    [
+        (lambda d: d.update(colour="red"), "colour"),
+        (lambda d: d.pop("qos"), "qos"),
+        (lambda d: d.update(name="job"), "name"),
+        (lambda d: d.update(kind="stream"), "kind"),
+        (lambda d: d.update(version=0), "version"),
+        (lambda d: d.update(encoding="pickle"), "encoding"),
+        (lambda d: d.update(type="std_msgs/msg/String"), "type"),
+        (lambda d: d["qos"].update(depth=5), "qos.depth"),
+        (lambda d: d["qos"].update(reliability="sometimes"), "qos.reliability"),
+        (lambda d: d["fields"]["generation"].update(type="integer"), "fields.generation.type"),
+        (lambda d: d["fields"]["generation"].update(mni=0), "fields.generation.mni"),
+        (lambda d: d["fields"]["generation"].pop("description"), "fields.generation.description"),
+        (lambda d: d["fields"]["kind"].update(min=0), "fields.kind.min"),
+        (lambda d: d["fields"].update(v={"type": "int", "description": "x"}), "fields.v"),
+        (lambda d: d["segments"]["params"].update(columns="n_weights"), "segments.params.columns"),
+        (lambda d: d.update(segments={}), "segments"),
+        (lambda d: d.update(constraints={"rows_sum": {"T": "episodes"}}), "constraints.rows_sum.T"),
+    ],
+)
+def test_invalid_schema_files_name_file_and_key(tmp_path: Path, mutate, key: str):
+    folder = _mutated(tmp_path, mutate)
+    with pytest.raises(codec.SchemaError) as info:
+        codec.load_schemas(folder)
+    assert "jobs.yaml" in str(info.value) and info.value.key == key, str(info.value)
+
+
+def test_schema_file_errors(tmp_path: Path):
+    (tmp_path / "broken.yaml").write_text("name: [unclosed\n")
+    with pytest.raises(codec.SchemaError, match="broken.yaml: is not valid YAML"):
+        codec.load_schemas(tmp_path)
+    with pytest.raises(codec.SchemaError, match="no \\*.yaml"):
+        codec.load_schemas(tmp_path / "empty_missing")
+    dup = tmp_path / "dup"
+    dup.mkdir()
+    shutil.copy(SCHEMA_DIR / "jobs.yaml", dup / "jobs.yaml")
+    data = yaml.safe_load((SCHEMA_DIR / "jobs.yaml").read_text())
+    data["name"] = "jobs2"
+    (dup / "jobs2.yaml").write_text(yaml.safe_dump(data))
+    with pytest.raises(codec.SchemaError, match="also the topic of jobs.yaml"):
+        codec.load_schemas(dup)
+
+
+# ----------------------------------------------------------------------------------------- round trips
+
+
+@pytest.mark.parametrize("name", MULTIARRAY)
+def test_multiarray_round_trip(name: str):
+    schema, header, segments = example(name)
+    msg = codec.encode(schema, header, segments, dims=DIMS)
+    assert isinstance(msg, Float32MultiArray) and isinstance(msg.data, array.array)
+    # the layout a person sees with `ros2 topic echo`
+    dims = msg.layout.dim
+    label = json.loads(dims[0].label)
+    assert label["schema"] == name and label["v"] == 1 and ": " not in dims[0].label  # compact
+    total = sum(a.size for a in segments.values())
+    assert dims[0].size == dims[0].stride == total == len(msg.data)
+    assert [d.label for d in dims[1:]] == list(schema.segments)
+    assert [(d.size, d.stride) for d in dims[1:]] == [(a.shape[0], a.size) for a in segments.values()]
+    assert msg.layout.data_offset == 0
+    # through the wire format (serialize/deserialize as rclpy does) and back
+    wire = deserialize_message(serialize_message(msg), Float32MultiArray)
+    for received in (msg, wire):
+        got_header, got = codec.decode(schema, received, DIMS)
+        assert got_header == header
+        assert list(got) == list(segments)
+        for seg, arr in segments.items():
+            assert got[seg].dtype == np.float32 and got[seg].shape == arr.shape
+            np.testing.assert_array_equal(got[seg], arr)
+        assert codec.decode(schema, received)[0] == header  # without dims: consistency only
+
+
+@pytest.mark.parametrize("name", JSON)
+def test_json_round_trip(name: str):
+    schema, fields, _ = example(name)
+    msg = codec.encode_json(schema, fields)
+    assert isinstance(msg, String)
+    obj = json.loads(msg.data)
+    assert obj["schema"] == name and obj["v"] == 1
+    wire = deserialize_message(serialize_message(msg), String)
+    assert codec.decode_json(schema, wire) == fields
+    assert codec.decode(schema, codec.encode(schema, fields)) == (fields, {})  # encode/decode dispatch
+
+
+def test_decoded_segments_are_views_of_the_data():
+    schema, header, segments = example("rollouts")
+    msg = codec.encode(schema, header, segments)
+    _, got = codec.decode(schema, msg)
+    buf = np.frombuffer(msg.data, np.float32)
+    assert all(np.shares_memory(a, buf) for a in got.values())
+
+
+def test_encode_accepts_numpy_header_values_and_1d_segments():
+    schema = SCHEMAS["rollouts"]
+    header = dict(job_id="j", generation=np.int64(2), kind="rl", index=np.int32(0), worker="w",
+                  returns=np.array([1.0, 2.0]), lengths=np.array([2, 1]), truncated=(np.bool_(True), False))  # fmt: skip
+    seg = {"obs": np.zeros((3, 4)), "act": np.ones((3, 1)), "rew": np.arange(3.0), "next_obs": np.zeros((3, 4)),
+           "done": [0, 0, 1]}  # fmt: skip
+    got_header, got = codec.decode(schema, codec.encode(schema, header, seg), {"obs_dim": 4, "act_dim": 1})
+    assert got_header["generation"] == 2 and got_header["lengths"] == [2, 1] and got_header["truncated"] == [True, False]
+    assert got["rew"].shape == (3, 1) and got["done"][:, 0].tolist() == [0, 0, 1]
+    jobs = SCHEMAS["jobs"]
+    _, header, _ = example("jobs")
+    _, got = codec.decode(jobs, codec.encode(jobs, header, {"params": np.arange(5, dtype=np.float64)}))
+    assert got["params"].shape == (1, 5)
+
+
+def test_nullable_and_float_from_int():
+    schema = SCHEMAS["learner_reports"]
+    fields = example_record(schema.fields)
+    fields.update(critic_loss=None, m=None, updates=0)
+    assert codec.decode_json(schema, codec.encode_json(schema, fields)) == fields
+    status = SCHEMAS["status"]
+    fields = example_record(status.fields)
+    fields["test_score"] = 3  # a JSON int where a float is expected
+    assert codec.decode_json(status, codec.encode_json(status, fields))["test_score"] == 3.0
+
+
+# ----------------------------------------------------------------------------------------- rejections
+
+
+def _tampered_label(label_obj: dict) -> Float32MultiArray:
+    _, msg = jobs_msg()
+    msg.layout.dim[0].label = json.dumps(label_obj)
+    return msg
+
+
+def _jobs_label() -> dict:
+    return json.loads(jobs_msg()[1].layout.dim[0].label)
+
+
+def _case_wrong_length_data():
+    schema, msg = jobs_msg()
+    msg.data = msg.data[:-1]
+    codec.decode(schema, msg)
+
+
+def _case_wrong_length_dims():
+    schema, msg = jobs_msg()
+    codec.decode(schema, msg, {"n_params": DIMS["n_params"] + 1})
+
+
+def _case_wrong_length_rows_sum():
+    schema, header, segments = rollouts_example()
+    header["lengths"] = [3, 3]
+    codec.encode(schema, header, segments)
+
+
+def _case_wrong_length_rows_differ():
+    schema, header, segments = rollouts_example()
+    segments["act"] = segments["act"][:-1]
+    codec.encode(schema, header, segments)
+
+
+def _case_wrong_length_columns_differ():
+    schema, header, segments = rollouts_example()
+    msg = codec.encode(schema, header, {**segments, "next_obs": np.zeros((7, 4), np.float32),
+                                        "obs": np.zeros((7, 2), np.float32)})  # fmt: skip
+    codec.decode(schema, msg)
+
+
+def _case_wrong_length_list_lengths():
+    schema, header, segments = rollouts_example()
+    header["truncated"] = [False]
+    codec.encode(schema, header, segments)
+
+
+def _case_layout_stride_not_rows_x_columns():
+    schema, msg = jobs_msg()
+    msg.layout.dim[1].size = 2  # 11 floats in 2 rows
+    codec.decode(schema, msg)
+
+
+def _case_layout_segments_do_not_add_up():
+    schema, header, segments = rollouts_example()
+    msg = codec.encode(schema, header, segments)
+    msg.layout.dim[3].stride -= 1  # rew
+    msg.layout.dim[4].stride += 1  # next_obs: still adds up, but rew is no longer T x 1
+    codec.decode(schema, msg)
+
+
+def _case_layout_sum():
+    schema, msg = jobs_msg()
+    msg.layout.dim[1].stride -= 1
+    codec.decode(schema, msg)
+
+
+def _case_layout_order():
+    schema, header, segments = rollouts_example()
+    msg = codec.encode(schema, header, segments)
+    msg.layout.dim[1].label, msg.layout.dim[2].label = "act", "obs"
+    codec.decode(schema, msg)
+
+
+def _case_layout_offset():
+    schema, msg = jobs_msg()
+    msg.layout.data_offset = 1
+    codec.decode(schema, msg)
+
+
+def _case_layout_dim0():
+    schema, msg = jobs_msg()
+    msg.layout.dim[0].stride = 1
+    codec.decode(schema, msg)
+
+
+def _case_layout_encode_columns():
+    schema, header, segments = rollouts_example()
+    segments["rew"] = np.zeros((7, 2), np.float32)
+    codec.encode(schema, header, segments)
+
+
+def _case_layout_missing_segment():
+    schema, header, segments = rollouts_example()
+    del segments["done"]
+    codec.encode(schema, header, segments)
+
+
+def _case_layout_params_rows():
+    schema, header, _ = example("jobs")
+    codec.encode(schema, header, {"params": np.zeros((2, 4))})
+
+
+def _case_nan_decode():
+    schema, msg = jobs_msg()
+    msg.data[3] = math.nan
+    codec.decode(schema, msg)
+
+
+def _case_inf_decode():
+    schema, msg = jobs_msg()
+    msg.data[0] = -math.inf
+    codec.decode(schema, msg)
+
+
+def _case_nan_encode():
+    schema, header, segments = rollouts_example()
+    segments["rew"][2, 0] = np.nan
+    codec.encode(schema, header, segments)
+
+
+def _case_inf_encode_overflow():
+    schema, header, _ = example("jobs")
+    codec.encode(schema, header, {"params": np.array([1e39, 0.0])})  # finite in float64, inf in float32
+
+
+def _case_nan_header_field():
+    jobs_msg(noise=float("nan"))
+
+
+def _case_nan_in_label():
+    label = {**_jobs_label(), "noise": 1.0}
+    _, msg = jobs_msg()
+    msg.layout.dim[0].label = json.dumps(label).replace('"noise": 1.0', '"noise": Infinity')
+    codec.decode(SCHEMAS["jobs"], msg)
+
+
+def _case_huge_json_number():
+    schema = SCHEMAS["status"]
+    fields = example_record(schema.fields)
+    text = json.dumps({"schema": "status", "v": 1, **fields}).replace('"frames": ', '"frames": 1e999, "x": ')
+    codec.decode_json(schema, String(data=text))
+
+
+def _case_unknown_schema():
+    codec.decode(SCHEMAS["jobs"], _tampered_label({**_jobs_label(), "schema": "rollouts"}))
+
+
+def _case_unknown_schema_other_topic():
+    _, msg = jobs_msg()
+    codec.decode(SCHEMAS["go_requests"], msg)
+
+
+def _case_unknown_version():
+    codec.decode(SCHEMAS["jobs"], _tampered_label({**_jobs_label(), "v": 2}))
+
+
+def _case_unknown_version_json():
+    schema = SCHEMAS["control"]
+    msg = codec.encode_json(schema, example_record(schema.fields))
+    msg.data = msg.data.replace('"v": 1', '"v": 7')
+    codec.decode_json(schema, msg)
+
+
+def _case_bad_header_not_json():
+    _, msg = jobs_msg()
+    msg.layout.dim[0].label = "params"
+    codec.decode(SCHEMAS["jobs"], msg)
+
+
+def _case_bad_header_no_schema():
+    label = _jobs_label()
+    del label["schema"]
+    codec.decode(SCHEMAS["jobs"], _tampered_label(label))
+
+
+def _case_bad_header_empty_layout():
+    codec.decode(SCHEMAS["jobs"], Float32MultiArray())
+
+
+def _case_bad_header_json_list():
+    codec.decode_json(SCHEMAS["control"], String(data="[1, 2]"))
+
+
+def _case_missing_field_encode():
+    schema, header, segments = example("jobs")
+    del header["generation"]
+    codec.encode(schema, header, segments)
+
+
+def _case_missing_field_decode():
+    label = _jobs_label()
+    del label["worker"]
+    codec.decode(SCHEMAS["jobs"], _tampered_label(label))
+
+
+def _case_missing_field_nested():
+    schema = SCHEMAS["filter_decisions"]
+    fields = example_record(schema.fields)
+    del fields["decisions"][0]["accepted"]
+    codec.encode_json(schema, fields)
+
+
+def _case_bad_enum():
+    jobs_msg(kind="mutate")
+
+
+def _case_bad_enum_decode():
+    codec.decode(SCHEMAS["jobs"], _tampered_label({**_jobs_label(), "kind": "mutate"}))
+
+
+def _case_negative_generation():
+    codec.decode(SCHEMAS["jobs"], _tampered_label({**_jobs_label(), "generation": -1}))
+
+
+def _case_unknown_field():
+    jobs_msg(colour="red")
+
+
+def _case_bool_for_int():
+    jobs_msg(episodes=True)
+
+
+def _case_float_for_int():
+    codec.decode(SCHEMAS["jobs"], _tampered_label({**_jobs_label(), "index": 1.0}))
+
+
+def _case_out_of_range_float():
+    schema = SCHEMAS["learner_requests"]
+    codec.encode_json(schema, {**example_record(schema.fields), "t_frac": 1.5})
+
+
+def _case_dict_value_enum():
+    schema = SCHEMAS["status"]
+    codec.encode_json(schema, {**example_record(schema.fields), "nodes": {"learner": "asleep"}})
+
+
+def _case_null_not_nullable():
+    schema = SCHEMAS["status"]
+    codec.encode_json(schema, {**example_record(schema.fields), "frames": None})
+
+
+def _case_empty_job_id():
+    jobs_msg(job_id="")
+
+
+def _case_list_item_type():
+    schema, header, segments = rollouts_example()
+    header["lengths"] = [3, "4"]
+    codec.encode(schema, header, segments)
+
+
+def _case_wrong_type_string_for_multiarray():
+    codec.decode(SCHEMAS["jobs"], String(data="{}"))
+
+
+def _case_wrong_type_multiarray_for_string():
+    codec.decode_json(SCHEMAS["status"], Float32MultiArray())
+
+
+def _case_wrong_type_plain_str():
+    codec.decode_json(SCHEMAS["status"], '{"schema": "status", "v": 1}')
+
+
+def _case_stale():
+    codec.check_fresh({"generation": 3}, 4, topic="/serl/rollouts")
+
+
+def _case_stale_exact():
+    codec.check_fresh({"generation": 5}, 4, exact=True)
+
+
+CASES = [
+    ("wrong_length", _case_wrong_length_data),
+    ("wrong_length", _case_wrong_length_dims),
+    ("wrong_length", _case_wrong_length_rows_sum),
+    ("wrong_length", _case_wrong_length_rows_differ),
+    ("wrong_length", _case_wrong_length_columns_differ),
+    ("wrong_length", _case_wrong_length_list_lengths),
+    ("wrong_layout", _case_layout_stride_not_rows_x_columns),
+    ("wrong_layout", _case_layout_segments_do_not_add_up),
+    ("wrong_layout", _case_layout_sum),
+    ("wrong_layout", _case_layout_order),
+    ("wrong_layout", _case_layout_offset),
+    ("wrong_layout", _case_layout_dim0),
+    ("wrong_layout", _case_layout_encode_columns),
+    ("wrong_layout", _case_layout_missing_segment),
+    ("wrong_layout", _case_layout_params_rows),
+    ("not_finite", _case_nan_decode),
+    ("not_finite", _case_inf_decode),
+    ("not_finite", _case_nan_encode),
+    ("not_finite", _case_inf_encode_overflow),
+    ("not_finite", _case_nan_header_field),
+    ("not_finite", _case_nan_in_label),
+    ("not_finite", _case_huge_json_number),
+    ("unknown_schema", _case_unknown_schema),
+    ("unknown_schema", _case_unknown_schema_other_topic),
+    ("unknown_version", _case_unknown_version),
+    ("unknown_version", _case_unknown_version_json),
+    ("bad_header", _case_bad_header_not_json),
+    ("bad_header", _case_bad_header_no_schema),
+    ("bad_header", _case_bad_header_empty_layout),
+    ("bad_header", _case_bad_header_json_list),
+    ("missing_field", _case_missing_field_encode),
+    ("missing_field", _case_missing_field_decode),
+    ("missing_field", _case_missing_field_nested),
+    ("bad_field", _case_bad_enum),
+    ("bad_field", _case_bad_enum_decode),
+    ("bad_field", _case_negative_generation),
+    ("bad_field", _case_unknown_field),
+    ("bad_field", _case_bool_for_int),
+    ("bad_field", _case_float_for_int),
+    ("bad_field", _case_out_of_range_float),
+    ("bad_field", _case_dict_value_enum),
+    ("bad_field", _case_null_not_nullable),
+    ("bad_field", _case_empty_job_id),
+    ("bad_field", _case_list_item_type),
+    ("wrong_type", _case_wrong_type_string_for_multiarray),
+    ("wrong_type", _case_wrong_type_multiarray_for_string),
+    ("wrong_type", _case_wrong_type_plain_str),
+    ("stale", _case_stale),
+    ("stale", _case_stale_exact),
+]
+
+
+@pytest.mark.parametrize("reason,case", CASES, ids=[c.__name__.removeprefix("_case_") for _, c in CASES])
+def test_rejections(reason: str, case):
+    assert reason_of(case) == reason
+
+
+def test_every_reason_is_tested():
+    assert {reason for reason, _ in CASES} == set(codec.REASONS)
+
+
+def test_error_message_names_topic_field_and_expectation():
+    with pytest.raises(CodecError) as info:
+        codec.decode(SCHEMAS["jobs"], _tampered_label({**_jobs_label(), "generation": -1}))
+    err = info.value
+    assert (err.reason, err.topic, err.field) == ("bad_field", "jobs", "generation")
+    assert "jobs" in str(err) and "'generation'" in str(err) and ">= 0" in str(err) and "-1" in str(err)
+    with pytest.raises(CodecError) as info:
+        jobs_msg(kind="mutate")
+    assert "one of evaluate" in str(info.value) and "'mutate'" in str(info.value)
+    with pytest.raises(CodecError) as info:
+        _case_wrong_length_dims()
+    assert "n_params = 12" in str(info.value) and "got 11" in str(info.value) and "params" in str(info.value)
+    assert isinstance(info.value, ValueError)
+
+
+def test_check_fresh_passes_current_and_newer():
+    codec.check_fresh({"generation": 4}, 4)
+    codec.check_fresh({"generation": 5}, 4)
+    codec.check_fresh({"generation": 4}, 4, exact=True)
+
+
+def test_native_schemas_are_not_encoded():
+    with pytest.raises(TypeError):
+        codec.encode(SCHEMAS["diagnostics"], {})
+    with pytest.raises(TypeError):
+        codec.decode_json(SCHEMAS["jobs"], String())
+
+
+def test_codec_never_unpickles_or_evaluates():
+    source = (REPO_ROOT / "serl_ros" / "codec.py").read_text()
+    for word in ("import pickle", "pickle.load", "eval(", "exec(", "allow_pickle=True", "yaml.load(", "yaml.unsafe"):
+        assert word not in source
+
+
+# ---------------------------------------------------------------------------------------------- drops
+
+
+def test_drop_counter():
+    drops = codec.DropCounter()
+    try:
+        _case_nan_decode()
+    except CodecError as err:
+        line = drops.record("/serl/jobs", err)
+    assert "/serl/jobs" in line and "not_finite" in line and "\n" not in line
+    for case in (_case_negative_generation, _case_bad_enum):
+        try:
+            case()
+        except CodecError as err:
+            drops.record("/serl/jobs", err)
+    drops.record("/serl/rollouts", ValueError("boom"))
+    assert drops.total == 4
+    assert drops.count("/serl/jobs") == 3 and drops.count("/serl/jobs", "bad_field") == 2
+    assert drops.as_dict() == {
+        "drops": 4,
+        "drops /serl/jobs bad_field": 2,
+        "drops /serl/jobs not_finite": 1,
+        "drops /serl/rollouts ValueError": 1,
+    }
+    kv = drops.key_values()
+    assert [(k.key, k.value) for k in kv][0] == ("drops", "4")
