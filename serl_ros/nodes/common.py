@@ -100,6 +100,10 @@ class SerlNode(Node):
     def drop(self, topic: str, err: CodecError) -> None:
         self.get_logger().warning(self.drops.record(topic, err))
 
+    def drop_stale(self, name: str, detail: str, field: str = "generation") -> None:
+        """A well-formed message this node did not ask for or has moved past: dropped like a malformed one."""
+        self.drop(name, CodecError("stale", self.topic(name), detail, field))
+
     # ------------------------------------------------------------ health
     def health(self) -> dict[str, Any]:
         """Extra key/values for the heartbeat; subclasses add theirs."""

@@ -93,7 +93,7 @@ class Coordinator(SerlNode):
         self.reports: dict[int, dict] = {}
         self.acks: dict[tuple[str, int], dict] = {}
         self.seen: dict[str, float] = {}
-        self.subscribe("generation_reports", lambda f: self.reports.__setitem__(int(f["generation"]), f["row"]))
+        self.subscribe("generation_reports", self.on_report)
         self.subscribe("checkpoint_acks", lambda f: self.acks.__setitem__((f["node"], int(f["generation"])), f))
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, self.schemas["diagnostics"].qos_profile())
         self.paused = threading.Event()
@@ -109,6 +109,11 @@ class Coordinator(SerlNode):
         signal.signal(signal.SIGTERM, self.on_signal)
         self.test_score = math.nan
         threading.Thread(target=self.main_loop, daemon=True).start()
+
+    def on_report(self, f: dict) -> None:
+        if int(f["generation"]) != self.generation + 1:
+            return self.drop_stale("generation_reports", f"generation {f['generation']}; waiting for {self.generation + 1}")
+        self.reports[int(f["generation"])] = f["row"]
 
     # ------------------------------------------------------------ children
     def spawn(self, exe: str, name: str) -> None:

@@ -54,6 +54,8 @@ class RemoteExecutor:
                 self.results[jid] = result_from_message(h, seg)
             elif jid in self.results or jid in self.completed:
                 self.duplicates += 1  # a reassigned job's late first result: ignored
+            else:
+                self.node.drop_stale("rollouts", f"job {jid} was never issued (or is from a run before a restart)", "job_id")
 
     def _publish(self, job, worker: str) -> None:
         self.send({"job_id": job.job_id, "seed": job.seed, "generation": job.generation, "kind": job.kind.name.lower(),
@@ -117,18 +119,26 @@ class RemoteLearner:
         self.expect_rl: list[str] = []
         self.total_updates = 0
         self.n = 0
+        self.waiting_for = ""
+        self.go_wanted: set[str] = set()
 
     def on_actor(self, h: dict, seg: dict) -> None:
         with self.node.lock:
-            if h["version"] >= self.actor_version:
-                self.actor_version, self.actor = int(h["version"]), np.array(seg["params"].reshape(-1))
+            if h["version"] < self.actor_version:
+                return self.node.drop_stale("rl_actor", f"version {h['version']}; have {self.actor_version}", "version")
+            self.actor_version, self.actor = int(h["version"]), np.array(seg["params"].reshape(-1))
 
     def on_report(self, f: dict) -> None:
         with self.node.lock:
+            if f["request_id"] != self.waiting_for:
+                return self.node.drop_stale("learner_reports", f"request {f['request_id']} was not asked for", "request_id")
             self.reports[f["request_id"]] = f
 
     def on_go(self, h: dict, seg: dict) -> None:
         with self.node.lock:
+            if h["request_id"] not in self.go_wanted:
+                return self.node.drop_stale("go_results", f"request {h['request_id']} was not asked for", "request_id")
+            self.go_wanted.discard(h["request_id"])
             self.go_results[h["request_id"]] = np.array(seg["params"].reshape(-1))
 
     def _wait(self, pred) -> None:
@@ -145,6 +155,7 @@ class RemoteLearner:
     def train(self, frames: int, t_frac: float, expect_kept: list[str] = ()) -> TrainReport:
         self.n += 1
         rid = f"train-{self.node.trainer.generation}-{self.n}"
+        self.waiting_for = rid
         self.send_request({"request_id": rid, "op": "train", "generation": self.node.trainer.generation, "frames": frames,
                            "t_frac": t_frac, "expect_kept": list(expect_kept), "expect_rl": self.expect_rl})
         self._wait(lambda: rid in self.reports)
@@ -162,6 +173,8 @@ class RemoteLearner:
         for j, params in requests:
             rid = f"go-{g}-{j}"
             ids.append(rid)
+            with self.node.lock:
+                self.go_wanted.add(rid)
             self.send_go({"request_id": rid, "generation": g, "index": j}, {"params": params})
         self._wait(lambda: all(r in self.go_results for r in ids))
         with self.node.lock:
@@ -181,7 +194,11 @@ class RemoteFilter:
 
     def on_decisions(self, f: dict) -> None:
         with self.node.lock:
+            issued = self.node.remote_jobs.wanted | self.node.remote_jobs.completed
             for d in f["decisions"]:
+                if d["job_id"] not in issued:
+                    self.node.drop_stale("filter_decisions", f"job {d['job_id']} was never issued", "job_id")
+                    continue
                 self.decisions[d["job_id"]] = bool(d["accepted"])
 
     def decide(self, generation: int, phase: str, results: list, best: float) -> np.ndarray:

@@ -47,8 +47,9 @@ class LearnerNode(SerlNode):
         dims = {"obs_dim": self.shapes.obs_dim, "act_dim": self.shapes.act_dim}
         self.subscribe("rollouts", self.on_rollout, dims)
         self.subscribe("kept", self.on_kept, dims)
-        self.subscribe("learner_requests", lambda f: self.requests.put(("train", f)))
-        self.subscribe("go_requests", lambda h, s: self.requests.put(("go", (h, s))), {"n_params": self.shapes.n_params})
+        self.last_train_gen = 0  # anything older is stale
+        self.subscribe("learner_requests", self.on_request)
+        self.subscribe("go_requests", self.on_go_request, {"n_params": self.shapes.n_params})
         self.subscribe("control", self.on_control)
         self._stop = threading.Event()
         self.publish_actor(generation=0)
@@ -62,8 +63,21 @@ class LearnerNode(SerlNode):
                 self.rl_results.setdefault(h["job_id"], result_from_message(h, seg))
 
     def on_kept(self, h: dict, seg: dict) -> None:
+        if h["generation"] < self.last_train_gen:
+            return self.drop_stale("kept", f"generation {h['generation']}; last training {self.last_train_gen}")
         with self.lock:
             self.core.queue_population(result_from_message(h, seg))
+
+    def on_request(self, f: dict) -> None:
+        if f["generation"] <= self.last_train_gen:  # one train request per generation
+            return self.drop_stale("learner_requests", f"generation {f['generation']}; last training {self.last_train_gen}")
+        self.last_train_gen = int(f["generation"])
+        self.requests.put(("train", f))
+
+    def on_go_request(self, h: dict, seg: dict) -> None:
+        if h["generation"] < self.last_train_gen:
+            return self.drop_stale("go_requests", f"generation {h['generation']}; last training {self.last_train_gen}")
+        self.requests.put(("go", (h, seg)))
 
     def on_control(self, f: dict) -> None:
         if f["command"] == "checkpoint":
@@ -94,6 +108,8 @@ class LearnerNode(SerlNode):
             return
         with self.lock:
             self.core.add_rl([self.rl_results.pop(j) for j in f["expect_rl"]])
+            g = int(f["generation"])
+            self.rl_results = {k: v for k, v in self.rl_results.items() if v.generation >= g}  # foreign leftovers
             owed = self.core.admit(int(f["frames"]), f["expect_kept"])
         self.t_frac = float(f["t_frac"])
         if self.mode == "strict":

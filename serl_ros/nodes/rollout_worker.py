@@ -24,6 +24,7 @@ class RolloutWorker(SerlNode):
         self.env = make_env(self.cfg.env_id, max_episode_steps=self.cfg.max_episode_steps or None)
         self.jobs: queue.Queue = queue.Queue()
         self.seen: set[str] = set()
+        self.newest = 0  # jobs come in generation order; an older one is stale
         self.send_rollout = self.publisher("rollouts")
         dims = {"n_params": self.shapes.n_params}
         self.subscribe("jobs", self.on_job, dims)
@@ -35,6 +36,9 @@ class RolloutWorker(SerlNode):
     def on_job(self, h: dict, seg: dict) -> None:
         if h["worker"] != self.get_name() or h["job_id"] in self.seen:
             return
+        if h["generation"] < self.newest:
+            return self.drop_stale("jobs", f"job {h['job_id']} of generation {h['generation']}; newest {self.newest}")
+        self.newest = h["generation"]
         self.seen.add(h["job_id"])
         self.jobs.put(Job(h["job_id"], int(h["seed"]), int(h["generation"]), EpisodeKind[h["kind"].upper()], int(h["index"]),
                           int(h["episodes"]), float(h["noise"]), seg["params"].reshape(-1), int(h["seed_generation"])))

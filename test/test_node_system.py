@@ -1,0 +1,162 @@
+"""The node system end to end: every node a separate process started the way `ros2 run` starts it, on this
+session's isolated ROS domain (conftest), driven by test/run_system.sh or by the coordinator's own spawning.
+
+Strict mode must write the same metrics as `serl-train` (all columns but timings); faults must not change
+that: a worker killed mid-generation, a stopped and resumed system.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from serl_ros.core.loop import TIMING_COLUMNS
+from serl_ros.train import main as train_main
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = {
+    "env_id": "Hopper-v5", "total_frames": 1500, "max_episode_steps": 60, "population_size": 4, "elites": 1,
+    "hidden_sizes": "[32, 32]", "batch_size": 32, "learning_starts": 200, "n_m": 32, "go_steps": 5, "go_batch": 32,
+    "test_every": 500, "test_episodes": 2, "ppo_steps_per_update": 4, "ppo_minibatch": 2, "rb_rl_size": 3000,
+    "rb_pop_size": 3000, "individual_buffer_size": 500, "torch_threads": 1, "seed": 3,
+}
+
+
+def params_file(path: Path, **over) -> Path:
+    values = {**TINY, **over}
+    path.write_text("/**:\n  ros__parameters:\n" + "".join(f"    {k}: {v}\n" for k, v in values.items()))
+    return path
+
+
+def rows(run_dir: Path) -> list[dict]:
+    with open(run_dir / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def algorithmic(rs: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rs]
+
+
+def leftover_processes(marker: str) -> list[str]:
+    """serl_ros processes whose command line mentions `marker` (a run's namespace or params file)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit() and int(d.name) != os.getpid():
+            try:
+                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if marker in cmd and "serl_ros" in cmd and "pytest" not in cmd:
+                found.append(f"{d.name}: {cmd[:160]}")
+    return found
+
+
+def ros2run(*args: str) -> list[str]:
+    """`ros2 run serl_ros ...` as scripts/ros2run does it, in an environment prepared by scripts/setup.sh."""
+    return ["bash", "-c", f'SERL_ROS_QUIET=1 . "{REPO}/scripts/setup.sh" && exec "{REPO}/scripts/ros2run" serl_ros "$@"', "ros2run", *args]
+
+
+def start_system(params: Path, run_dir: Path, workers: int, mode: str, ns: str, *extra: str, worker_pids: Path | None = None):
+    env = {**os.environ, "SERL_NS": ns}
+    if worker_pids is not None:
+        env["SERL_WORKER_PIDS"] = str(worker_pids)
+    return subprocess.Popen([str(REPO / "test" / "run_system.sh"), str(params), str(run_dir), str(workers), mode, "--", *extra],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+
+
+def finish(proc: subprocess.Popen, timeout: float = 120) -> str:
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        pytest.fail(f"the system did not finish in {timeout} s:\n{out[-3000:]}")
+    return out
+
+
+def wait_rows(run_dir: Path, n: int, timeout: float = 60) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if (run_dir / "metrics.csv").exists() and len(rows(run_dir)) >= n:
+            return
+        time.sleep(0.1)
+    pytest.fail(f"fewer than {n} generations after {timeout} s")
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> tuple[Path, list[dict]]:
+    """serl-train on the same config: what strict mode must reproduce."""
+    d = tmp_path_factory.mktemp("reference")
+    p = params_file(d / "params.yaml")
+    assert train_main(["--config", str(p), "--run-dir", str(d / "run"), "--quiet"]) == 0
+    return p, algorithmic(rows(d / "run"))
+
+
+def test_strict_two_workers_reproduces_serl_train(reference, tmp_path):
+    params, expected = reference
+    ns = f"/strict_{os.getpid()}"
+    proc = start_system(params, tmp_path / "run", 2, "strict", ns)
+    out = finish(proc)
+    assert proc.returncode == 0, out[-3000:]
+    assert algorithmic(rows(tmp_path / "run")) == expected
+    assert (tmp_path / "run" / "checkpoint.pt").exists() and (tmp_path / "run" / "learning_curve.png").exists()
+    assert not leftover_processes(ns)
+
+
+def test_async_mode_trains_while_workers_roll_out(tmp_path):
+    params = params_file(tmp_path / "params.yaml", total_frames=2500)
+    proc = start_system(params, tmp_path / "run", 2, "async", f"/async_{os.getpid()}")
+    out = finish(proc)
+    assert proc.returncode == 0, out[-3000:]
+    rs = rows(tmp_path / "run")
+    assert int(rs[-1]["frames"]) >= 2500 and rs[-1]["test_score"] != ""
+    assert sum(int(r["updates"]) for r in rs) > 0  # updates done in the background, reported at the next request
+
+
+def test_worker_killed_mid_generation_loses_no_evaluation(reference, tmp_path):
+    params, expected = reference
+    ns = f"/kill_{os.getpid()}"
+    pids = tmp_path / "workers.pid"
+    proc = start_system(params, tmp_path / "run", 2, "strict", ns, "-p", "heartbeat_timeout:=2.0", worker_pids=pids)
+    wait_rows(tmp_path / "run", 2)
+    victim = int(pids.read_text().split()[0])
+    os.kill(victim, signal.SIGKILL)
+    out = finish(proc)
+    assert proc.returncode == 0, out[-3000:]
+    # every individual kept its evaluation and the run is the same as without the fault
+    assert algorithmic(rows(tmp_path / "run")) == expected
+    assert "rollout workers lost so far: rollout_worker_1" in out
+    evo_log = (tmp_path / "run.logs" / "evolution.log").read_text()
+    assert "rollout worker rollout_worker_1 lost" in evo_log
+
+
+def test_stopped_system_resumes_from_its_checkpoint(reference, tmp_path):
+    """SIGINT on a coordinator that spawned its children: the generation finishes, a checkpoint is written,
+    every child stops; `resume:=DIR` continues the run to the same end as an uninterrupted one."""
+    params, expected = reference
+    run = tmp_path / "run"
+    ns = f"/resume_{os.getpid()}"
+    coord = ros2run("coordinator", "--ros-args", "--params-file", str(params), "-p", f"namespace:={ns}", "-p", f"run_dir:={run}")
+    env = {**os.environ}
+    proc = subprocess.Popen(coord, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    wait_rows(run, 2)
+    proc.send_signal(signal.SIGINT)
+    out = finish(proc)
+    assert proc.returncode == 0, out[-3000:]
+    n = len(rows(run))
+    assert 2 <= n < len(expected), out[-2000:]
+    assert not leftover_processes(ns), "children left behind"
+    import torch
+
+    assert torch.load(run / "checkpoint.pt", weights_only=True)["trainer"]["loop"]["generation"] == n
+    proc = subprocess.Popen(ros2run("coordinator", "--ros-args", "-p", f"namespace:={ns}", "-p", f"resume:={run}"), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = finish(proc)
+    assert proc.returncode == 0, out[-3000:]
+    assert algorithmic(rows(run)) == expected
+    assert not leftover_processes(ns)
