@@ -160,3 +160,135 @@ def test_stopped_system_resumes_from_its_checkpoint(reference, tmp_path):
     assert proc.returncode == 0, out[-3000:]
     assert algorithmic(rows(run)) == expected
     assert not leftover_processes(ns)
+
+
+def test_silent_node_is_reported_and_a_late_duplicate_is_ignored(reference, tmp_path):
+    """SIGSTOP a worker: within heartbeat_timeout (2 s) + one heartbeat period the coordinator reports it
+    stale on its status topic and as an ERROR on /diagnostics, and its jobs go to the other worker. A
+    rollouts message replayed after its generation is over (a late duplicate) is ignored. The run ends with
+    the same metrics as serl-train."""
+    import json
+
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float32MultiArray, String
+
+    _, expected = reference
+    params = params_file(tmp_path / "params.yaml", heartbeat_timeout=2.0, worker_timeout=2.0)
+    ns = f"/stall_{os.getpid()}"
+    pids = tmp_path / "workers.pid"
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("stall_probe", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    seen = {"diag_error": None, "status_stale": None, "first_rollout": None}
+    stopped_at = [None]
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name == f"{ns}/coordinator/supervision/rollout_worker_2" and st.level == DiagnosticStatus.ERROR:
+                seen["diag_error"] = seen["diag_error"] or time.monotonic()
+
+    def on_status(msg):
+        if json.loads(msg.data)["nodes"].get("rollout_worker_2") == "stale":
+            seen["status_stale"] = seen["status_stale"] or time.monotonic()
+
+    def on_rollout(msg):
+        if seen["first_rollout"] is None:
+            seen["first_rollout"] = msg
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
+    node.create_subscription(String, f"{ns}/status", on_status, QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    node.create_subscription(Float32MultiArray, f"{ns}/rollouts", on_rollout, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    replay = node.create_publisher(Float32MultiArray, f"{ns}/rollouts", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    proc = start_system(params, tmp_path / "run", 2, "strict", ns, worker_pids=pids)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and not ((tmp_path / "run" / "metrics.csv").exists() and len(rows(tmp_path / "run")) >= 2):
+            ex.spin_once(timeout_sec=0.1)
+        victim = int(pids.read_text().split()[1])
+        os.kill(victim, signal.SIGSTOP)
+        stopped_at[0] = time.monotonic()
+        replay.publish(seen["first_rollout"])  # generation 1's result, long after generation 1
+        while time.monotonic() - stopped_at[0] < 6:
+            ex.spin_once(timeout_sec=0.1)
+        os.kill(victim, signal.SIGCONT)
+        while proc.poll() is None:
+            ex.spin_once(timeout_sec=0.1)
+        out = finish(proc)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    assert proc.returncode == 0, out[-3000:]
+    for what in ("diag_error", "status_stale"):
+        assert seen[what] is not None, what
+        assert seen[what] - stopped_at[0] < 2.0 + 1.5, (what, seen[what] - stopped_at[0])
+    assert algorithmic(rows(tmp_path / "run")) == expected
+
+
+def test_pause_checkpoint_resume_stop_services(tmp_path):
+    """The coordinator's std_srvs/Trigger services, called the way `ros2 service call` would."""
+    import json
+
+    import rclpy
+    import torch
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+
+    params = params_file(tmp_path / "params.yaml", total_frames=100000)
+    run = tmp_path / "run"
+    ns = f"/srv_{os.getpid()}"
+    proc = subprocess.Popen(ros2run("coordinator", "--ros-args", "--params-file", str(params), "-p", f"namespace:={ns}",
+                                    "-p", f"run_dir:={run}"), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("srv_probe", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    status = {}
+    node.create_subscription(String, f"{ns}/status", lambda m: status.update(json.loads(m.data)),
+                             QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+
+    def call(name: str) -> str:
+        cli = node.create_client(Trigger, f"{ns}/{name}")
+        assert cli.wait_for_service(timeout_sec=60), name
+        fut = cli.call_async(Trigger.Request())
+        ex.spin_until_future_complete(fut, timeout_sec=30)
+        assert fut.result() is not None and fut.result().success, name
+        return fut.result().message
+
+    def spin_until(pred, timeout=60):
+        deadline = time.time() + timeout
+        while time.time() < deadline and not pred():
+            ex.spin_once(timeout_sec=0.1)
+        assert pred(), status
+
+    try:
+        spin_until(lambda: status.get("state") == "running" and status.get("generation", 0) >= 1)
+        call("pause")
+        spin_until(lambda: status.get("state") == "paused")
+        g = status["generation"]
+        time.sleep(2)
+        spin_until(lambda: True, 1)
+        assert status["generation"] == g  # nothing runs while paused
+        assert "now" in call("checkpoint")
+        spin_until(lambda: (run / "checkpoint.pt").exists()
+                   and torch.load(run / "checkpoint.pt", weights_only=True)["trainer"]["loop"]["generation"] == g)
+        call("resume")
+        spin_until(lambda: status.get("generation", 0) > g)
+        call("stop")
+        out = finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    assert proc.returncode == 0, out[-3000:]
+    assert not leftover_processes(ns)

@@ -42,8 +42,13 @@ class SerlNode(Node):
 
     def __init__(self, name: str, extra_params: dict[str, tuple[Any, str]] | None = None):
         super().__init__(name)
+        # defaults: the embedded default config (config/default.yaml) over the paper's, as serl-train has them
+        from ..core.config import read_params_file
+        from ..train import default_config_path
+
+        defaults = {**Config().to_dict(), **read_params_file(default_config_path())}
         for pname, f in FIELDS.items():
-            default = getattr(Config(), pname)
+            default = defaults[pname]
             default = list(default) if isinstance(default, tuple) else default
             # dynamic typing: a YAML `1` for a float parameter must not kill the node; from_dict coerces and checks
             self.declare_parameter(pname, default, ParameterDescriptor(
@@ -66,6 +71,22 @@ class SerlNode(Node):
         self.lock = threading.RLock()
         self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", self.schemas["diagnostics"].qos_profile())
         self.create_timer(float(self.extra["heartbeat_period"]), self._heartbeat)
+
+    def listen_to_control(self) -> None:
+        """Called by run_node once the node is fully built: from now on `control` commands reach it."""
+        if self.ROLE != "coordinator":
+            self.subscribe("control", self.on_command)
+
+    def on_command(self, f: dict) -> None:
+        """`control` from the coordinator; every node obeys `stop` (subclasses handle the rest)."""
+        if f["command"] == "stop":
+            self.stop()
+
+    def stop(self) -> None:
+        """Leave spin() soon, from any thread (the executor then destroys the node)."""
+        self.state = "stopping"
+        self.shutdown()
+        threading.Thread(target=lambda: (time.sleep(0.2), self.executor_ref.shutdown()), daemon=True).start()
 
     # ------------------------------------------------------------ topics through the codec
     def topic(self, name: str) -> str:
@@ -153,6 +174,7 @@ def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None, thr
     rc = 0
     try:
         node = factory()
+        node.listen_to_control()
         executor = MultiThreadedExecutor(num_threads=threads)
         executor.add_node(node)
         node.executor_ref = executor

@@ -209,7 +209,8 @@ class Coordinator(SerlNode):
 
     def srv_checkpoint(self, req, res):
         self.checkpoint_asked.set()
-        res.success, res.message = True, f"checkpoint after generation {self.generation + 1}"
+        when = f"now, at generation {self.generation}" if self.paused.is_set() else f"after generation {self.generation + 1}"
+        res.success, res.message = True, f"checkpoint {when}"
         return res
 
     def srv_stop(self, req, res):
@@ -275,6 +276,9 @@ class Coordinator(SerlNode):
         while not done and not self.stop_asked.is_set():
             if self.paused.is_set():
                 self.state = "paused"
+                if self.checkpoint_asked.is_set() and self.generation:  # between generations: now
+                    self.checkpoint_asked.clear()
+                    self.checkpoint()
                 time.sleep(0.1)
                 continue
             self.state = "running"

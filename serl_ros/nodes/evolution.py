@@ -232,7 +232,6 @@ class EvolutionNode(SerlNode):
         self.subscribe("learner_reports", self.learner.on_report)
         self.subscribe("go_results", self.learner.on_go, {"n_params": s.n_params})
         self.subscribe("rl_actor", self.learner.on_actor, {"n_params": s.n_params})
-        self.subscribe("control", self.on_control)
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, self.schemas["diagnostics"].qos_profile())
         self.busy = False
         self.state = "ready"
@@ -243,7 +242,7 @@ class EvolutionNode(SerlNode):
             if values.get("role") == "rollout_worker" and st.name.startswith(self.ns + "/"):
                 self.remote_jobs.heartbeat(st.name[len(self.ns) + 1:])
 
-    def on_control(self, f: dict) -> None:
+    def on_command(self, f: dict) -> None:
         cmd = f["command"]
         if cmd == "run_generation" and not self.busy and int(f["generation"]) == self.trainer.generation + 1:
             self.busy = True
@@ -251,8 +250,7 @@ class EvolutionNode(SerlNode):
         elif cmd == "checkpoint":
             threading.Thread(target=self._checkpoint, args=(f,), daemon=True).start()
         elif cmd == "stop":
-            self.stopping.set()
-            threading.Thread(target=lambda: (time.sleep(0.2), self.executor_ref.shutdown()), daemon=True).start()
+            self.stop()
 
     def _generation(self) -> None:
         try:

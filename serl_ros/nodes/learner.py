@@ -50,7 +50,6 @@ class LearnerNode(SerlNode):
         self.last_train_gen = 0  # anything older is stale
         self.subscribe("learner_requests", self.on_request)
         self.subscribe("go_requests", self.on_go_request, {"n_params": self.shapes.n_params})
-        self.subscribe("control", self.on_control)
         self._stop = threading.Event()
         self.publish_actor(generation=0)
         threading.Thread(target=self._work, daemon=True).start()
@@ -79,11 +78,9 @@ class LearnerNode(SerlNode):
             return self.drop_stale("go_requests", f"generation {h['generation']}; last training {self.last_train_gen}")
         self.requests.put(("go", (h, seg)))
 
-    def on_control(self, f: dict) -> None:
-        if f["command"] == "checkpoint":
-            self.requests.put(("checkpoint", f))
-        elif f["command"] == "stop":
-            self.requests.put(("stop", f))
+    def on_command(self, f: dict) -> None:
+        if f["command"] in ("checkpoint", "stop"):  # in order, after the requests already queued
+            self.requests.put((f["command"], f))
 
     def publish_actor(self, generation: int) -> None:
         self.send_actor({"version": self.version, "updates": self.core.td3.total_updates, "generation": generation},
@@ -166,8 +163,7 @@ class LearnerNode(SerlNode):
             elif what == "checkpoint":
                 self._checkpoint(f)
             elif what == "stop":
-                self._stop.set()
-                threading.Thread(target=lambda: (time.sleep(0.2), self.executor_ref.shutdown()), daemon=True).start()
+                self.stop()
             self.state = "ready"
 
     def health(self) -> dict:

@@ -1,0 +1,627 @@
+"""Malformed and stale messages injected into a running node system are dropped, counted and logged, and
+change nothing.
+
+One strict run (test/run_system.sh, 1 rollout worker, ~20 s) under a namespace of its own. A foreign node
+in this process publishes, on every data topic the nodes subscribe to (MALFORMED_TOPICS):
+
+- as soon as the run is "running", malformed messages built by hand (Float32MultiArray with the JSON
+  header in layout.dim[0].label, or String), each a valid message with one thing wrong (MULTIARRAY_CASES,
+  JSON_CASES): data shorter than the header says, a segment renamed, strides not adding up, NaN / inf
+  in the data or the header, a header that is not JSON, schema version 99, another schema's name, a
+  field missing or unknown, a truncated JSON string, and on `control` an unknown command;
+- once the run is past generation 3, a well-formed message (codec.encode / encode_json) of generation 0
+  with ids the system never issued, on every topic with a stale rule (STALE).
+
+Then:
+
+(a) the run completes (exit 0) and its metrics.csv equals serl-train's for the same config, apart from
+    TIMING_COLUMNS: nothing injected entered a buffer or changed a decision;
+(b) every node's heartbeat kept coming, from the same process, until the coordinator said "done";
+(c) each node's heartbeat on /diagnostics counts exactly the drops expected, by topic and reason
+    (`drops <topic> <reason>` key/values, DropCounter.as_dict), and no others;
+(d) each drop wrote one warning line "dropped a message on <topic>: ... (drop n for <reason> there, ...)" to
+    the node's log (<run_dir>.logs/<node>.log), the same counts as its diagnostics.
+
+Expectations come from msg_schemas/ (`subscribers`). Where a node does not do what the schemas or the
+stale rules say, the single case is marked xfail(strict=True) with the reason (KNOWN_GAPS).
+"""
+
+from __future__ import annotations
+
+import array
+import copy
+import csv
+import json
+import os
+import re
+import signal
+import subprocess
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String  # noqa: E402
+
+from serl_ros import codec  # noqa: E402
+from serl_ros.core.config import load_config  # noqa: E402
+from serl_ros.core.loop import TIMING_COLUMNS, shapes_for  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+RUN_SYSTEM = REPO / "test" / "run_system.sh"
+
+# The tiny config with a budget that keeps the node system busy for ~10 s after start-up (~15 generations).
+PARAMS = """\
+/**:
+  ros__parameters:
+    env_id: Hopper-v5
+    total_frames: 3000
+    max_episode_steps: 60
+    population_size: 4
+    elites: 1
+    hidden_sizes: [32, 32]
+    batch_size: 32
+    learning_starts: 200
+    n_m: 32
+    go_steps: 5
+    go_batch: 32
+    test_every: 500
+    test_episodes: 2
+    ppo_steps_per_update: 4
+    ppo_minibatch: 2
+    rb_rl_size: 3000
+    rb_pop_size: 3000
+    individual_buffer_size: 500
+    torch_threads: 1
+    seed: 3
+"""
+
+WORKER = "rollout_worker_1"
+NODES = ("coordinator", "evolution", "experience_filter", "learner", WORKER)
+STALE_AFTER = 3  # stale messages go out once the coordinator reports this generation finished
+
+SCHEMAS = codec.load_schemas()
+# every topic some node subscribes to, except /diagnostics (native, not decoded) and status/metrics (no node listens)
+MALFORMED_TOPICS = ("jobs", "rollouts", "kept", "filter_decisions", "learner_requests", "learner_reports",
+                    "go_requests", "go_results", "rl_actor", "generation_reports", "control", "checkpoint_acks")  # fmt: skip
+
+
+def node_of(role: str) -> str:
+    return WORKER if role == "rollout_worker" else role
+
+
+def subscribers(topic: str) -> list[str]:
+    """The nodes of this run that subscribe to `topic`, by its schema."""
+    return [node_of(r) for r in SCHEMAS[topic].subscribers if r != "any"]
+
+
+# ------------------------------------------------------------------------------------- valid messages
+
+def _shapes():
+    import tempfile
+
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml") as f:
+        f.write(PARAMS)
+        f.flush()
+        cfg, _ = load_config(f.name)
+    return shapes_for(cfg)
+
+
+SHAPES = _shapes()
+
+
+def _trajectory(job_id: str, worker: str) -> tuple[dict, dict]:
+    t = 2
+    z = lambda *s: np.zeros(s, np.float32)  # noqa: E731
+    return ({"job_id": job_id, "generation": 0, "kind": "evaluate", "index": 0, "worker": worker, "returns": [0.5],
+             "lengths": [t], "truncated": [True]},
+            {"obs": z(t, SHAPES.obs_dim), "act": z(t, SHAPES.act_dim), "rew": z(t), "next_obs": z(t, SHAPES.obs_dim),
+             "done": z(t)})  # fmt: skip
+
+
+def valid_fields(topic: str) -> tuple[dict, dict | None]:
+    """A well-formed message's (header or fields, segments) for `topic`: generation 0, ids never issued.
+
+    Harmless if a node took it anyway: `control` says pause (only the coordinator pauses), acks name a
+    checkpoint nobody asked for.
+    """
+    params = {"params": np.full(SHAPES.n_params, 0.01, np.float32)}
+    return {
+        "jobs": ({"job_id": "foreign-job-1", "generation": 0, "kind": "evaluate", "index": 0, "episodes": 1, "noise": 0.0,
+                  "worker": WORKER, "seed": 3, "seed_generation": 0}, params),
+        "rollouts": _trajectory("foreign-rollout-1", WORKER),
+        "kept": _trajectory("foreign-kept-1", "experience_filter"),
+        "go_requests": ({"request_id": "foreign-go-1", "generation": 0, "index": 0}, params),
+        "go_results": ({"request_id": "foreign-go-result-1", "generation": 0, "index": 0, "mean_q": None}, params),
+        "rl_actor": ({"version": 0, "updates": 0, "generation": 0}, params),
+        "filter_decisions": ({"generation": 0, "phase": "evaluate", "best_fitness": 0.5, "decisions": [
+            {"job_id": "foreign-decision-1", "index": 0, "fitness": 0.5, "accepted": True}]}, None),
+        "learner_requests": ({"request_id": "foreign-train-1", "op": "train", "generation": 0, "frames": 0, "t_frac": 0.0,
+                              "expect_rl": [], "expect_kept": []}, None),
+        "learner_reports": ({"request_id": "foreign-report-1", "op": "train", "generation": 0, "updates": 0, "m": None,
+                             "critic_loss": None, "rb_rl": 0, "rb_pop": 0, "total_updates": 0, "actor_version": 0}, None),
+        "generation_reports": ({"generation": 0, "row": {"frames": 0}}, None),
+        "control": ({"command": "pause", "generation": 0, "checkpoint_dir": ""}, None),
+        "checkpoint_acks": ({"node": "evolution", "generation": 0, "path": "", "ok": False, "error": "foreign ack"}, None),
+    }[topic]
+
+
+def valid_message(topic: str):
+    fields, segments = valid_fields(topic)
+    s = SCHEMAS[topic]
+    return codec.encode(s, fields, segments) if s.is_multiarray else codec.encode_json(s, fields)
+
+
+def _other_schema(topic: str) -> str:
+    """Another real schema of the same encoding (a message sent on the wrong topic)."""
+    enc = SCHEMAS[topic].encoding
+    return next(n for n, s in sorted(SCHEMAS.items()) if n != topic and s.encoding == enc)
+
+
+# --------------------------------------------------------------------------------- malformed, by hand
+
+def _multiarray(label: str, dims: list[tuple[str, int, int]], data: list[float], total: int | None = None):
+    """A Float32MultiArray: dim[0] = (label, total, total), then (segment, rows, stride) per segment."""
+    total = len(data) if total is None else total
+    msg = Float32MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=total, stride=total)] + [
+        MultiArrayDimension(label=n, size=r, stride=st) for n, r, st in dims]
+    msg.layout.data_offset = 0
+    msg.data = array.array("f", data)
+    return msg
+
+
+def _parts(topic: str) -> tuple[dict, list[tuple[str, int, int]], list[float]]:
+    """The valid message's JSON header (with schema and v), segment dims and data, to break by hand."""
+    msg = valid_message(topic)
+    header = json.loads(msg.layout.dim[0].label)
+    dims = [(d.label, d.size, d.stride) for d in msg.layout.dim[1:]]
+    return header, dims, list(msg.data)
+
+
+def _label(header: dict) -> str:
+    return json.dumps(header, separators=(",", ":"))
+
+
+def mb_short_data(topic):  # the header announces more floats than data holds
+    h, dims, data = _parts(topic)
+    return _multiarray(_label(h), dims, data[:-1], total=len(data))
+
+
+def mb_renamed_segment(topic):
+    h, dims, data = _parts(topic)
+    dims[0] = (dims[0][0] + "_renamed", dims[0][1], dims[0][2])
+    return _multiarray(_label(h), dims, data)
+
+
+def mb_bad_strides(topic):  # the segments' strides add up to one float more than the message holds
+    h, dims, data = _parts(topic)
+    dims[-1] = (dims[-1][0], dims[-1][1], dims[-1][2] + 1)
+    return _multiarray(_label(h), dims, data)
+
+
+def mb_nan_data(topic):
+    h, dims, data = _parts(topic)
+    data[0] = float("nan")
+    return _multiarray(_label(h), dims, data)
+
+
+def mb_inf_data(topic):
+    h, dims, data = _parts(topic)
+    data[-1] = float("inf")
+    return _multiarray(_label(h), dims, data)
+
+
+def mb_nan_header(topic):  # json.dumps writes NaN for float("nan")
+    h, dims, data = _parts(topic)
+    h["generation"] = float("nan")
+    return _multiarray(json.dumps(h), dims, data)
+
+
+def mb_inf_header(topic):
+    h, dims, data = _parts(topic)
+    h["generation"] = float("inf")
+    return _multiarray(json.dumps(h), dims, data)
+
+
+def mb_not_json(topic):
+    _, dims, data = _parts(topic)
+    return _multiarray('{"schema": "' + topic + '", "v": 1, ', dims, data)
+
+
+def mb_version_99(topic):
+    h, dims, data = _parts(topic)
+    h["v"] = 99
+    return _multiarray(_label(h), dims, data)
+
+
+def mb_wrong_schema(topic):
+    h, dims, data = _parts(topic)
+    h["schema"] = _other_schema(topic)
+    return _multiarray(_label(h), dims, data)
+
+
+# case name → (builder, the reason the receiver must give)
+MULTIARRAY_CASES = {
+    "short_data": (mb_short_data, "wrong_length"),
+    "renamed_segment": (mb_renamed_segment, "wrong_layout"),
+    "bad_strides": (mb_bad_strides, "wrong_layout"),
+    "nan_data": (mb_nan_data, "not_finite"),
+    "inf_data": (mb_inf_data, "not_finite"),
+    "nan_header": (mb_nan_header, "not_finite"),
+    "inf_header": (mb_inf_header, "not_finite"),
+    "not_json": (mb_not_json, "bad_header"),
+    "version_99": (mb_version_99, "unknown_version"),
+    "wrong_schema": (mb_wrong_schema, "unknown_schema"),
+}
+
+
+def _obj(topic: str) -> dict:
+    return json.loads(valid_message(topic).data)
+
+
+def js_truncated(topic):  # the JSON text cut short
+    text = valid_message(topic).data
+    return String(data=text[: len(text) // 2])
+
+
+def js_nan(topic):
+    o = _obj(topic)
+    o["generation"] = float("nan")
+    return String(data=json.dumps(o))
+
+
+def js_inf(topic):
+    o = _obj(topic)
+    o["generation"] = float("-inf")
+    return String(data=json.dumps(o))
+
+
+def js_version_99(topic):
+    o = _obj(topic)
+    o["v"] = 99
+    return String(data=json.dumps(o))
+
+
+def js_wrong_schema(topic):
+    o = _obj(topic)
+    o["schema"] = _other_schema(topic)
+    return String(data=json.dumps(o))
+
+
+def js_missing_field(topic):
+    o = _obj(topic)
+    del o["generation"]
+    return String(data=json.dumps(o))
+
+
+def js_unknown_field(topic):
+    o = _obj(topic)
+    o["surprise"] = 1
+    return String(data=json.dumps(o))
+
+
+def js_unknown_command(topic):
+    o = _obj(topic)
+    o["command"] = "self_destruct"
+    return String(data=json.dumps(o))
+
+
+JSON_CASES = {
+    "truncated": (js_truncated, "bad_header"),
+    "nan": (js_nan, "not_finite"),
+    "inf": (js_inf, "not_finite"),
+    "version_99": (js_version_99, "unknown_version"),
+    "wrong_schema": (js_wrong_schema, "unknown_schema"),
+    "missing_field": (js_missing_field, "missing_field"),
+    "unknown_field": (js_unknown_field, "bad_field"),
+}
+CONTROL_CASES = {"unknown_command": (js_unknown_command, "bad_field")}
+
+
+def cases(topic: str) -> dict:
+    if SCHEMAS[topic].is_multiarray:
+        return MULTIARRAY_CASES
+    return {**JSON_CASES, **CONTROL_CASES} if topic == "control" else JSON_CASES
+
+
+# topic → the nodes that must drop its stale message (the stale rules of the nodes)
+STALE = {
+    "jobs": [WORKER],  # older than the newest generation the worker has seen
+    "rollouts": ["evolution", "experience_filter"],  # a job never issued; an evaluation of a decided generation
+    "kept": ["learner"],  # older than the learner's last train request
+    "learner_requests": ["learner"],
+    "go_requests": ["learner"],
+    "filter_decisions": ["evolution"],  # ids evolution did not ask for
+    "go_results": ["evolution"],
+    "learner_reports": ["evolution"],
+    "rl_actor": ["evolution"],  # an actor version older than the one it has
+    "generation_reports": ["coordinator"],  # a generation it did not ask for
+}
+
+# What the nodes do not do (found when this test was written; reported to the lead). Keys: (node, topic)
+# for every case on that topic, (node, topic, reason) for one reason. Strict: remove once fixed.
+KNOWN_GAPS: dict[tuple, str] = {
+    ("rollout_worker_1", "control"): "control.yaml lists rollout_worker as a subscriber; the node does not subscribe",
+    ("experience_filter", "control"): "control.yaml lists experience_filter as a subscriber; the node does not subscribe",
+    ("learner", "filter_decisions"): "filter_decisions.yaml lists learner as a subscriber; the node does not subscribe",
+}
+
+
+def expected_drops() -> dict[tuple[str, str, str], int]:
+    """(node, topic, reason) → how many drops the injection must cause."""
+    out: Counter = Counter()
+    for topic in MALFORMED_TOPICS:
+        for node in subscribers(topic):
+            for _, reason in cases(topic).values():
+                out[(node, topic, reason)] += 1
+    for topic, nodes in STALE.items():
+        for node in nodes:
+            out[(node, topic, "stale")] += 1
+    return dict(out)
+
+
+EXPECTED = expected_drops()
+
+
+# ------------------------------------------------------------------------------------------ the run
+
+def _drop_key_topic(key: str, ns: str) -> tuple[str, str] | None:
+    """`drops <topic> <reason>` → (schema name, reason); the topic may be full (<ns>/jobs) or relative."""
+    m = re.fullmatch(r"drops (\S+) (\w+)", key)
+    if not m:
+        return None
+    topic = m.group(1)
+    if topic.startswith(ns + "/"):
+        topic = topic[len(ns) + 1:]
+    return topic, m.group(2)
+
+
+def stop_process_group(proc: subprocess.Popen) -> None:
+    """Teardown after a failure: SIGTERM to the run's process group (which we started), then SIGKILL."""
+    if proc.poll() is not None:
+        return
+    for sig, wait in ((signal.SIGTERM, 20), (signal.SIGKILL, 5)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=wait)
+            return
+        except subprocess.TimeoutExpired:
+            pass
+
+
+class Injector:
+    """A foreign node (own context, own namespace) that publishes on the run's topics and listens to
+    /diagnostics and the run's status."""
+
+    def __init__(self, ns: str):
+        self.ns = ns
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node("injector", namespace=f"/serl_injector_{os.getpid()}", context=self.ctx)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.pubs = {t: self.node.create_publisher(SCHEMAS[t].ros_type(), SCHEMAS[t].full_name(ns), SCHEMAS[t].qos_profile())
+                     for t in MALFORMED_TOPICS}  # fmt: skip
+        self.status: dict = {}
+        self.done_at: float | None = None
+        self.heartbeats: dict[str, dict] = {}  # node → last values
+        self.last_seen: dict[str, float] = {}
+        self.pids: dict[str, set] = {}
+        st = SCHEMAS["status"]
+        self.node.create_subscription(String, st.full_name(ns), self.on_status, st.qos_profile())
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diag, SCHEMAS["diagnostics"].qos_profile())
+
+    def on_status(self, msg: String) -> None:
+        self.status = codec.decode_json(SCHEMAS["status"], msg)
+        if self.status["state"] == "done" and self.done_at is None:
+            self.done_at = time.monotonic()
+
+    def on_diag(self, msg: DiagnosticArray) -> None:
+        now = time.monotonic()
+        for st in msg.status:
+            if not st.name.startswith(self.ns + "/"):
+                continue
+            name = st.name[len(self.ns) + 1:]
+            if name in NODES:  # a node's own heartbeat (not the coordinator's supervision entries)
+                values = {kv.key: kv.value for kv in st.values}
+                self.heartbeats[name] = values
+                self.last_seen[name] = now
+                self.pids.setdefault(name, set()).add(values.get("pid"))
+
+    def drops(self, node: str) -> Counter:
+        """(topic, reason) → count, from the node's last heartbeat."""
+        out: Counter = Counter()
+        for k, v in self.heartbeats.get(node, {}).items():
+            tr = _drop_key_topic(k, self.ns)
+            if tr:
+                out[tr] = int(v)
+        return out
+
+    def spin_until(self, predicate, timeout: float, poll: float = 0.05) -> bool:
+        deadline = time.monotonic() + timeout
+        while True:
+            if predicate():
+                return True
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=poll)
+
+    def matched(self) -> list[str]:
+        """Topics whose publisher is not yet matched with every subscription of the run."""
+        missing = []
+        for t, pub in self.pubs.items():
+            theirs = [i for i in self.node.get_subscriptions_info_by_topic(SCHEMAS[t].full_name(self.ns))
+                      if i.node_namespace == self.ns]  # fmt: skip
+            if not theirs or pub.get_subscription_count() < len(theirs):
+                missing.append(t)
+        return missing
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(f)]
+
+
+def _gap(topic: str) -> float:
+    """Seconds to wait after publishing on `topic`: a keep_last topic (rl_actor, depth 1) keeps only the newest
+    message in the writer's and reader's queues, so a burst would lose messages before the node takes them."""
+    return 0.25 if SCHEMAS[topic].qos.history == "keep_last" else 0.0
+
+
+LOG_LINE = re.compile(r"dropped a message on (\S+): .*\(drop \d+ for (\w+) there, \d+ in all\)")
+
+
+@pytest.fixture(scope="module")
+def bad_run(tmp_path_factory):
+    """The injected run and its reference: a dict with rc, output, injector (its records), logs (node →
+    text), rows / ref_rows (metrics.csv without timing columns), sent (what was injected), timeline."""
+    tmp = tmp_path_factory.mktemp("bad_messages")
+    params = tmp / "params.yaml"
+    params.write_text(PARAMS)
+    run_dir = tmp / "run"
+    ns = f"/serl_bad_{os.getpid()}_{int(time.time() * 1000) % 100000}"
+    out_path = tmp / "run_system.out"
+    out = open(out_path, "wb")
+    proc = subprocess.Popen(["bash", str(RUN_SYSTEM), str(params), str(run_dir), "1", "strict"],
+                            env={**os.environ, "SERL_NS": ns}, stdout=out, stderr=subprocess.STDOUT,
+                            start_new_session=True)  # fmt: skip
+    inj = Injector(ns)
+    tail = lambda: out_path.read_text(errors="replace")[-4000:]  # noqa: E731
+    res: dict = {"ns": ns, "injector": inj, "sent": Counter(), "timeline": {}}
+    try:
+        inj.spin_until(lambda: inj.status.get("state") == "running" or proc.poll() is not None, 45.0)
+        if inj.status.get("state") != "running":
+            pytest.fail(f"no 'running' status (status {inj.status}, exit {proc.poll()}):\n{tail()}")
+        if not inj.spin_until(lambda: not inj.matched(), 15.0, 0.2):
+            pytest.fail(f"the injector's publishers never matched the run's subscriptions on {inj.matched()}")
+        inj.spin_until(lambda: False, 0.5)  # let the other side match our publishers too
+        res["timeline"]["malformed_at_generation"] = inj.status.get("generation")
+        for topic in MALFORMED_TOPICS:
+            for case, (build, _) in cases(topic).items():
+                inj.pubs[topic].publish(build(topic))
+                res["sent"][(topic, case)] += 1
+                inj.spin_until(lambda: False, _gap(topic))
+        inj.spin_until(lambda: inj.status.get("generation", 0) >= STALE_AFTER or proc.poll() is not None, 30.0)
+        if inj.status.get("generation", 0) < STALE_AFTER:
+            pytest.fail(f"the run never passed generation {STALE_AFTER} (status {inj.status}):\n{tail()}")
+        res["timeline"]["stale_at_generation"] = inj.status.get("generation")
+        for topic in STALE:
+            inj.pubs[topic].publish(valid_message(topic))
+            res["sent"][(topic, "stale")] += 1
+            inj.spin_until(lambda: False, _gap(topic))
+
+        def all_counted() -> bool:  # (the known gaps never will be)
+            return all(inj.drops(n)[(t, r)] >= k for (n, t, r), k in EXPECTED.items() if not _gap_reason(n, t, r))
+
+        res["timeline"]["counted"] = inj.spin_until(lambda: all_counted() or proc.poll() is not None, 10.0)
+        res["timeline"]["counted_at_generation"] = inj.status.get("generation")
+        inj.spin_until(lambda: proc.poll() is not None, 60.0)
+        inj.spin_until(lambda: inj.done_at is not None, 1.0)
+        if proc.poll() is None:
+            pytest.fail(f"the run did not finish within 60 s of the injection (status {inj.status}):\n{tail()}")
+        res["rc"] = proc.returncode
+        res["output"] = tail()
+        res["logs"] = {n: (Path(f"{run_dir}.logs") / f"{n}.log").read_text(errors="replace") for n in NODES}
+        res["rows"] = _rows(run_dir / "metrics.csv") if (run_dir / "metrics.csv").is_file() else []
+    finally:
+        inj.close()
+        stop_process_group(proc)
+        out.close()
+
+    from serl_ros.train import main
+
+    ref = tmp / "reference"
+    assert main(["--config", str(params), "--run-dir", str(ref), "--quiet"]) == 0
+    res["ref_rows"] = _rows(ref / "metrics.csv")
+    return res
+
+
+# ------------------------------------------------------------------------------------------ the checks
+
+def test_run_completes_and_matches_serl_train(bad_run):
+    assert bad_run["rc"] == 0, f"run_system.sh exited {bad_run['rc']}:\n{bad_run['output']}"
+    assert bad_run["rows"], "no metrics.csv rows"
+    assert bad_run["rows"] == bad_run["ref_rows"], "the injected run's metrics differ from serl-train's"
+
+
+def test_every_node_alive_until_the_end(bad_run):
+    inj = bad_run["injector"]
+    assert inj.done_at is not None, f"no 'done' status from the coordinator (last: {inj.status})"
+    assert all(v == "ok" for v in inj.status["nodes"].values()), inj.status["nodes"]
+    assert set(inj.status["nodes"]) >= set(NODES) - {"coordinator"}, inj.status["nodes"]
+    for n in NODES:
+        assert n in inj.last_seen, f"no heartbeat from {n}"
+        # heartbeats come at 1 Hz: the last one is at most ~1 s before the end (3 s for a busy machine)
+        assert inj.last_seen[n] >= inj.done_at - 3.0, f"{n}: last heartbeat {inj.done_at - inj.last_seen[n]:.1f} s before 'done'"
+        assert len(inj.pids[n]) == 1, f"{n} ran as several processes: {inj.pids[n]}"
+        assert "Traceback" not in bad_run["logs"][n], f"{n}.log has a traceback:\n{bad_run['logs'][n][-3000:]}"
+
+
+def _gap_reason(node: str, topic: str, reason: str) -> str | None:
+    return KNOWN_GAPS.get((node, topic, reason)) or KNOWN_GAPS.get((node, topic))
+
+
+def _mark(node: str, topic: str, reason: str):
+    why = _gap_reason(node, topic, reason)
+    return [pytest.mark.xfail(strict=True, reason=why)] if why else []
+
+
+@pytest.mark.parametrize("node,topic,reason", [
+    pytest.param(n, t, r, marks=_mark(n, t, r), id=f"{n}-{t}-{r}") for (n, t, r) in sorted(EXPECTED)])  # fmt: skip
+def test_drop_counted(bad_run, node, topic, reason):
+    got = bad_run["injector"].drops(node)
+    assert got[(topic, reason)] == EXPECTED[(node, topic, reason)], (
+        f"{node}: drops on {topic} for {reason}: {got[(topic, reason)]}, expected {EXPECTED[(node, topic, reason)]} "
+        f"(all its drops: {dict(got)})")
+
+
+@pytest.mark.parametrize("node", NODES)
+def test_no_other_drops(bad_run, node):
+    """Nothing the test did not inject was dropped (a lost legitimate message would be a bug too)."""
+    got = bad_run["injector"].drops(node)
+    want = {(t, r) for (n, t, r) in EXPECTED if n == node}
+    extra = {k: v for k, v in got.items() if k not in want}
+    assert not extra, f"{node} dropped messages the test did not inject: {extra}"
+    total = bad_run["injector"].heartbeats[node].get("drops")
+    assert total is not None and int(total) == sum(got.values()), f"{node}: 'drops' = {total}, per topic {dict(got)}"
+
+
+@pytest.mark.xfail(strict=True, reason="the nodes count drops under the schema name (`drops jobs stale`): "
+                   "SerlNode.subscribe/drop_stale pass the relative name to DropCounter.record")
+def test_drop_keys_name_the_full_topic(bad_run):
+    """The diagnostics key is `drops <full topic name> <reason>` (e.g. `drops /serl/jobs wrong_length`)."""
+    ns = bad_run["ns"]
+    keys = sorted(k for n in NODES for k in bad_run["injector"].heartbeats.get(n, {}) if k.startswith("drops "))
+    assert keys
+    bad = [k for k in keys if k != "drops" and not k.split(" ")[1].startswith(ns + "/")]
+    assert not bad, f"drop keys without the full topic name (under {ns}): {bad}"
+
+
+@pytest.mark.parametrize("node", NODES)
+def test_each_drop_logged_once(bad_run, node):
+    ns = bad_run["ns"]
+    lines = [ln for ln in bad_run["logs"][node].splitlines() if "dropped a message on" in ln]
+    logged: Counter = Counter()
+    for ln in lines:
+        m = LOG_LINE.search(ln)
+        assert m, f"{node}: unexpected drop line: {ln}"
+        topic = m.group(1)[len(ns) + 1:] if m.group(1).startswith(ns + "/") else m.group(1)
+        logged[(topic, m.group(2))] += 1
+        assert ln.count("dropped a message on") == 1, ln
+        assert "WARN" in ln, f"{node}: a drop line not at warning level: {ln}"
+    assert logged == bad_run["injector"].drops(node), (
+        f"{node}: log lines {dict(logged)} differ from its diagnostics {dict(bad_run['injector'].drops(node))}")
