@@ -72,6 +72,7 @@ def main() -> None:
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
     out = Path(a.out or tempfile.mkdtemp(prefix="serl_bench_nodes_"))
+    out.mkdir(parents=True, exist_ok=True)
     from serl_ros.core.config import read_params_file
 
     values = {**read_params_file(a.config), "total_frames": a.frames, "learning_starts": min(1000, a.frames // 4),

@@ -32,13 +32,17 @@ cleanup() {
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 common=(--ros-args --params-file "$params" -p "namespace:=$ns" -r "__ns:=$ns" -p "sync_mode:=$mode")
+# one thread for every BLAS/OpenMP pool but the strict learner's (what the coordinator's spawn does too)
+one=(env OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1)
 for node in learner experience_filter evolution; do
-  "$repo/scripts/ros2run" serl_ros "$node" "${common[@]}" -r "__node:=$node" >"$logs/$node.log" 2>&1 &
+  pre=("${one[@]}")
+  if [[ "$node" == learner && "$mode" == strict ]]; then pre=(); fi
+  "${pre[@]}" "$repo/scripts/ros2run" serl_ros "$node" "${common[@]}" -r "__node:=$node" >"$logs/$node.log" 2>&1 &
   pids+=($!)
 done
 : > "${SERL_WORKER_PIDS:-/dev/null}"
 for k in $(seq "$workers"); do
-  "$repo/scripts/ros2run" serl_ros rollout_worker "${common[@]}" -r "__node:=rollout_worker_$k" >"$logs/rollout_worker_$k.log" 2>&1 &
+  "${one[@]}" "$repo/scripts/ros2run" serl_ros rollout_worker "${common[@]}" -r "__node:=rollout_worker_$k" >"$logs/rollout_worker_$k.log" 2>&1 &
   pids+=($!)
   if [[ -n "${SERL_WORKER_PIDS:-}" ]]; then echo "$!" >> "$SERL_WORKER_PIDS"; fi
 done

@@ -46,6 +46,14 @@ def shapes_for(cfg: Config) -> Shapes:
     return Shapes(info.obs_dim, info.act_dim, tuple(cfg.hidden_sizes), info.max_action)
 
 
+def apply_torch_threads(cfg: Config) -> None:
+    """`torch_threads` > 0 fixes torch's intra-op threads for this process (0 leaves torch's default)."""
+    if cfg.torch_threads:
+        import torch
+
+        torch.set_num_threads(cfg.torch_threads)
+
+
 def make_learner(cfg: Config, shapes: Shapes) -> LearnerCore:
     s = cfg.seed
     return LearnerCore(cfg, shapes, derived_seed(s, _STREAM_TD3), derived_seed(s, _STREAM_LEARNER), derived_seed(s, _STREAM_GO))
@@ -162,6 +170,7 @@ class Trainer:
                  filter: Filter | None = None, shapes: Shapes | None = None):
         self.cfg = cfg
         self.variant = cfg.variant_spec
+        apply_torch_threads(cfg)
         self.shapes = shapes or shapes_for(cfg)
         self.evolution = make_evolution(cfg, self.shapes)
         self.learner = learner if learner is not None else make_learner(cfg, self.shapes)

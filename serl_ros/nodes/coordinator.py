@@ -48,6 +48,15 @@ def _die_with_parent() -> None:
         pass
 
 
+def single_thread_env(exe: str, sync_mode: str, torch_threads: int) -> dict[str, str]:
+    """Thread pools for a child. The nodes share the machine's cores: idle BLAS/OpenMP threads that spin in one
+    process slow down the others badly on 2 cores. Only the learner in strict mode (which trains while the
+    others wait) keeps the configured `torch_threads` (0 = all cores)."""
+    if exe == "learner" and sync_mode == "strict" and torch_threads != 1:
+        return {}
+    return {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 class Coordinator(SerlNode):
     ROLE = "coordinator"
 
@@ -122,9 +131,10 @@ class Coordinator(SerlNode):
         if self.resume_file:
             args += ["-p", f"resume:={self.resume_file}"]
         log = open(self.run.path / f"{name}.log", "ab")
+        env = {**os.environ, **single_thread_env(exe, self.extra["sync_mode"], self.cfg.torch_threads)}
         # own session: a terminal's Ctrl-C reaches the coordinator only, which then stops the children in order
         self.children[name] = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                                               preexec_fn=_die_with_parent)
+                                               preexec_fn=_die_with_parent, env=env)
         log.close()
 
     def spawn_all(self) -> None:

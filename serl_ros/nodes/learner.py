@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from ..core.loop import make_learner, shapes_for
+from ..core.loop import apply_torch_threads, make_learner, shapes_for
 from .common import SerlNode, result_from_message, run_node, wait_until
 
 
@@ -29,6 +29,7 @@ class LearnerNode(SerlNode):
     def __init__(self):
         super().__init__("learner", {"sync_mode": ("strict", "strict (reproduces serl-train) or async (trains while workers roll out)")})
         self.mode = str(self.extra["sync_mode"])
+        apply_torch_threads(self.cfg)
         self.shapes = shapes_for(self.cfg)
         self.core = make_learner(self.cfg, self.shapes)
         if self.extra["resume"]:
