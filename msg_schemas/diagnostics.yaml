@@ -16,7 +16,7 @@ fields:
   name:
     type: str
     min_length: 1
-    description: "'<node name>: health' for a node's own status, '<node name>: supervision' for the coordinator's view of it"
+    description: "'<namespace>/<node name>' for a node's own heartbeat, '<namespace>/coordinator/supervision/<node name>' for the coordinator's view of it"
   level:
     type: int
     enum: [0, 1, 2, 3]
@@ -26,7 +26,7 @@ fields:
     description: a human-readable summary
   hardware_id:
     type: str
-    description: the namespace of the run (e.g. /serl), so two runs on one domain can be told apart
+    description: "'<host>:<pid>' of the node for a heartbeat; the run's namespace for a supervision entry"
   values:
     type: list[dict]
     description: "key/value pairs (strings): generation, state, and the drop counters (DropCounter.as_dict)"

@@ -6,7 +6,7 @@ version: 1
 encoding: json_string
 qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
 publishers: [experience_filter]
-subscribers: [evolution, learner]
+subscribers: [evolution]
 description: >-
   The experience filter's decisions over one phase of a generation: for each trajectory, its fitness and
   whether it was accepted into RB_pop (forwarded on kept).

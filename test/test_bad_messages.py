@@ -12,13 +12,17 @@ in this process publishes, on every data topic the nodes subscribe to (MALFORMED
 - once the run is past generation 3, a well-formed message (codec.encode / encode_json) of generation 0
   with ids the system never issued, on every topic with a stale rule (STALE).
 
+On the keep_last topic rl_actor (depth 1) each message waits until the receiver has logged the last one's
+drop, as a burst would be lost in the queues; the keep_all topics get theirs at once.
+
 Then:
 
 (a) the run completes (exit 0) and its metrics.csv equals serl-train's for the same config, apart from
     TIMING_COLUMNS: nothing injected entered a buffer or changed a decision;
 (b) every node's heartbeat kept coming, from the same process, until the coordinator said "done";
 (c) each node's heartbeat on /diagnostics counts exactly the drops expected, by topic and reason
-    (`drops <topic> <reason>` key/values, DropCounter.as_dict), and no others;
+    (`drops <topic> <reason>` key/values, DropCounter.as_dict), and no others; the key names the full
+    topic (`drops <ns>/jobs stale`; the other checks also accept the schema name);
 (d) each drop wrote one warning line "dropped a message on <topic>: ... (drop n for <reason> there, ...)" to
     the node's log (<run_dir>.logs/<node>.log), the same counts as its diagnostics.
 
@@ -29,12 +33,10 @@ stale rules say, the single case is marked xfail(strict=True) with the reason (K
 from __future__ import annotations
 
 import array
-import copy
 import csv
 import json
 import os
 import re
-import signal
 import subprocess
 import time
 from collections import Counter
@@ -48,6 +50,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String  # noqa: E402
 
+from nodesys import params_text, stop_process_group  # noqa: E402
 from serl_ros import codec  # noqa: E402
 from serl_ros.core.config import load_config  # noqa: E402
 from serl_ros.core.loop import TIMING_COLUMNS, shapes_for  # noqa: E402
@@ -56,30 +59,7 @@ REPO = Path(__file__).resolve().parent.parent
 RUN_SYSTEM = REPO / "test" / "run_system.sh"
 
 # The tiny config with a budget that keeps the node system busy for ~10 s after start-up (~15 generations).
-PARAMS = """\
-/**:
-  ros__parameters:
-    env_id: Hopper-v5
-    total_frames: 3000
-    max_episode_steps: 60
-    population_size: 4
-    elites: 1
-    hidden_sizes: [32, 32]
-    batch_size: 32
-    learning_starts: 200
-    n_m: 32
-    go_steps: 5
-    go_batch: 32
-    test_every: 500
-    test_episodes: 2
-    ppo_steps_per_update: 4
-    ppo_minibatch: 2
-    rb_rl_size: 3000
-    rb_pop_size: 3000
-    individual_buffer_size: 500
-    torch_threads: 1
-    seed: 3
-"""
+PARAMS = params_text(total_frames=3000)
 
 WORKER = "rollout_worker_1"
 NODES = ("coordinator", "evolution", "experience_filter", "learner", WORKER)
@@ -346,11 +326,7 @@ STALE = {
 
 # What the nodes do not do (found when this test was written; reported to the lead). Keys: (node, topic)
 # for every case on that topic, (node, topic, reason) for one reason. Strict: remove once fixed.
-KNOWN_GAPS: dict[tuple, str] = {
-    ("rollout_worker_1", "control"): "control.yaml lists rollout_worker as a subscriber; the node does not subscribe",
-    ("experience_filter", "control"): "control.yaml lists experience_filter as a subscriber; the node does not subscribe",
-    ("learner", "filter_decisions"): "filter_decisions.yaml lists learner as a subscriber; the node does not subscribe",
-}
+KNOWN_GAPS: dict[tuple, str] = {}
 
 
 def expected_drops() -> dict[tuple[str, str, str], int]:
@@ -382,20 +358,14 @@ def _drop_key_topic(key: str, ns: str) -> tuple[str, str] | None:
     return topic, m.group(2)
 
 
-def stop_process_group(proc: subprocess.Popen) -> None:
-    """Teardown after a failure: SIGTERM to the run's process group (which we started), then SIGKILL."""
-    if proc.poll() is not None:
-        return
-    for sig, wait in ((signal.SIGTERM, 20), (signal.SIGKILL, 5)):
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            return
-        try:
-            proc.wait(timeout=wait)
-            return
-        except subprocess.TimeoutExpired:
-            pass
+def run_report(out_path: Path, run_dir: Path) -> str:
+    """For a failure message: the tail of run_system.sh's output and the nodes' last warnings and errors."""
+    text = out_path.read_text(errors="replace")[-3000:]
+    for log in sorted(Path(f"{run_dir}.logs").glob("*.log")):
+        bad = [ln for ln in log.read_text(errors="replace").splitlines() if "WARN" in ln or "ERROR" in ln or "Error" in ln]
+        if bad:
+            text += f"\n--- {log.name}: {len(bad)} warning/error lines, the last:\n" + "\n".join(bad[-8:])
+    return text
 
 
 class Injector:
@@ -456,12 +426,16 @@ class Injector:
             self.executor.spin_once(timeout_sec=poll)
 
     def matched(self) -> list[str]:
-        """Topics whose publisher is not yet matched with every subscription of the run."""
+        """Topics whose publisher is not yet matched with the subscription of every node that should listen
+        (by the schema, known gaps aside) and every other subscription of the run this node has discovered.
+        (A message published before the match is lost: the topics are volatile.)"""
         missing = []
         for t, pub in self.pubs.items():
             theirs = [i for i in self.node.get_subscriptions_info_by_topic(SCHEMAS[t].full_name(self.ns))
                       if i.node_namespace == self.ns]  # fmt: skip
-            if not theirs or pub.get_subscription_count() < len(theirs):
+            listening = {i.node_name for i in theirs}
+            want = {n for n in subscribers(t) if not KNOWN_GAPS.get((n, t))}
+            if not want <= listening or pub.get_subscription_count() < len(theirs):
                 missing.append(t)
         return missing
 
@@ -476,13 +450,20 @@ def _rows(path: Path) -> list[dict]:
         return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(f)]
 
 
-def _gap(topic: str) -> float:
-    """Seconds to wait after publishing on `topic`: a keep_last topic (rl_actor, depth 1) keeps only the newest
-    message in the writer's and reader's queues, so a burst would lose messages before the node takes them."""
-    return 0.25 if SCHEMAS[topic].qos.history == "keep_last" else 0.0
-
-
 LOG_LINE = re.compile(r"dropped a message on (\S+): .*\(drop \d+ for (\w+) there, \d+ in all\)")
+
+
+def _log_topic(topic: str, ns: str) -> str:
+    return topic[len(ns) + 1:] if topic.startswith(ns + "/") else topic
+
+
+def logged_drops(run_dir: Path, node: str, topic: str, ns: str) -> int:
+    """Drop lines on `topic` in the node's log so far (the nodes' logs are written as they go)."""
+    try:
+        text = (Path(f"{run_dir}.logs") / f"{node}.log").read_text(errors="replace")
+    except OSError:
+        return 0
+    return sum(1 for m in LOG_LINE.finditer(text) if _log_topic(m.group(1), ns) == topic)
 
 
 @pytest.fixture(scope="module")
@@ -500,29 +481,39 @@ def bad_run(tmp_path_factory):
                             env={**os.environ, "SERL_NS": ns}, stdout=out, stderr=subprocess.STDOUT,
                             start_new_session=True)  # fmt: skip
     inj = Injector(ns)
-    tail = lambda: out_path.read_text(errors="replace")[-4000:]  # noqa: E731
+    tail = lambda: run_report(out_path, run_dir)  # noqa: E731
     res: dict = {"ns": ns, "injector": inj, "sent": Counter(), "timeline": {}}
     try:
-        inj.spin_until(lambda: inj.status.get("state") == "running" or proc.poll() is not None, 45.0)
+        inj.spin_until(lambda: inj.status.get("state") == "running" or proc.poll() is not None, 90.0)
         if inj.status.get("state") != "running":
             pytest.fail(f"no 'running' status (status {inj.status}, exit {proc.poll()}):\n{tail()}")
-        if not inj.spin_until(lambda: not inj.matched(), 15.0, 0.2):
-            pytest.fail(f"the injector's publishers never matched the run's subscriptions on {inj.matched()}")
+        # (if a node never subscribes, go on after 15 s: the cases of that node fail, not the whole test)
+        res["timeline"]["unmatched"] = [] if inj.spin_until(lambda: not inj.matched(), 15.0, 0.2) else inj.matched()
         inj.spin_until(lambda: False, 0.5)  # let the other side match our publishers too
         res["timeline"]["malformed_at_generation"] = inj.status.get("generation")
+        sent_on: Counter = Counter()
+
+        def send(topic: str, msg) -> None:
+            inj.pubs[topic].publish(msg)
+            sent_on[topic] += 1
+            if SCHEMAS[topic].qos.history == "keep_last":
+                # rl_actor keeps only the newest message (depth 1, writer and reader): a burst would lose all
+                # but the last before the node takes them. Send the next once the receivers logged the drop.
+                n = sent_on[topic]
+                inj.spin_until(lambda: all(logged_drops(run_dir, node, topic, ns) >= n for node in subscribers(topic)),
+                               3.0, 0.005)  # fmt: skip
+
         for topic in MALFORMED_TOPICS:
             for case, (build, _) in cases(topic).items():
-                inj.pubs[topic].publish(build(topic))
+                send(topic, build(topic))
                 res["sent"][(topic, case)] += 1
-                inj.spin_until(lambda: False, _gap(topic))
         inj.spin_until(lambda: inj.status.get("generation", 0) >= STALE_AFTER or proc.poll() is not None, 30.0)
         if inj.status.get("generation", 0) < STALE_AFTER:
             pytest.fail(f"the run never passed generation {STALE_AFTER} (status {inj.status}):\n{tail()}")
         res["timeline"]["stale_at_generation"] = inj.status.get("generation")
         for topic in STALE:
-            inj.pubs[topic].publish(valid_message(topic))
+            send(topic, valid_message(topic))
             res["sent"][(topic, "stale")] += 1
-            inj.spin_until(lambda: False, _gap(topic))
 
         def all_counted() -> bool:  # (the known gaps never will be)
             return all(inj.drops(n)[(t, r)] >= k for (n, t, r), k in EXPECTED.items() if not _gap_reason(n, t, r))
@@ -555,6 +546,9 @@ def bad_run(tmp_path_factory):
 def test_run_completes_and_matches_serl_train(bad_run):
     assert bad_run["rc"] == 0, f"run_system.sh exited {bad_run['rc']}:\n{bad_run['output']}"
     assert bad_run["rows"], "no metrics.csv rows"
+    last = int(bad_run["rows"][-1]["generation"])
+    tl = bad_run["timeline"]
+    assert tl["stale_at_generation"] < last, f"the stale messages went out after the run's end: {tl}, {last} generations"
     assert bad_run["rows"] == bad_run["ref_rows"], "the injected run's metrics differ from serl-train's"
 
 
@@ -586,7 +580,7 @@ def test_drop_counted(bad_run, node, topic, reason):
     got = bad_run["injector"].drops(node)
     assert got[(topic, reason)] == EXPECTED[(node, topic, reason)], (
         f"{node}: drops on {topic} for {reason}: {got[(topic, reason)]}, expected {EXPECTED[(node, topic, reason)]} "
-        f"(all its drops: {dict(got)})")
+        f"(all its drops: {dict(got)}; timeline {bad_run['timeline']})")
 
 
 @pytest.mark.parametrize("node", NODES)
@@ -600,8 +594,6 @@ def test_no_other_drops(bad_run, node):
     assert total is not None and int(total) == sum(got.values()), f"{node}: 'drops' = {total}, per topic {dict(got)}"
 
 
-@pytest.mark.xfail(strict=True, reason="the nodes count drops under the schema name (`drops jobs stale`): "
-                   "SerlNode.subscribe/drop_stale pass the relative name to DropCounter.record")
 def test_drop_keys_name_the_full_topic(bad_run):
     """The diagnostics key is `drops <full topic name> <reason>` (e.g. `drops /serl/jobs wrong_length`)."""
     ns = bad_run["ns"]
@@ -619,8 +611,7 @@ def test_each_drop_logged_once(bad_run, node):
     for ln in lines:
         m = LOG_LINE.search(ln)
         assert m, f"{node}: unexpected drop line: {ln}"
-        topic = m.group(1)[len(ns) + 1:] if m.group(1).startswith(ns + "/") else m.group(1)
-        logged[(topic, m.group(2))] += 1
+        logged[(_log_topic(m.group(1), ns), m.group(2))] += 1
         assert ln.count("dropped a message on") == 1, ln
         assert "WARN" in ln, f"{node}: a drop line not at warning level: {ln}"
     assert logged == bad_run["injector"].drops(node), (

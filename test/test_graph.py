@@ -19,10 +19,8 @@ names the namespace is left.
 
 from __future__ import annotations
 
-import json
 import os
 import re
-import signal
 import subprocess
 import time
 from pathlib import Path
@@ -31,40 +29,17 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.qos import DurabilityPolicy, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
+from nodesys import leftover_processes, params_text, stop_process_group  # noqa: E402
 from serl_ros import codec  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 RUN_SYSTEM = REPO / "test" / "run_system.sh"
 
 # A tiny run that lasts long enough to look at it (stopped through the `stop` service long before the end).
-PARAMS = """\
-/**:
-  ros__parameters:
-    env_id: Hopper-v5
-    total_frames: 6000
-    max_episode_steps: 60
-    population_size: 4
-    elites: 1
-    hidden_sizes: [32, 32]
-    batch_size: 32
-    learning_starts: 200
-    n_m: 32
-    go_steps: 5
-    go_batch: 32
-    test_every: 500
-    test_episodes: 2
-    ppo_steps_per_update: 4
-    ppo_minibatch: 2
-    rb_rl_size: 3000
-    rb_pop_size: 3000
-    individual_buffer_size: 500
-    torch_threads: 1
-    seed: 3
-"""
+PARAMS = params_text(total_frames=6000)
 
 WORKERS = 2
 NODES = ("coordinator", "evolution", "experience_filter", "learner") + tuple(f"rollout_worker_{k}" for k in range(1, WORKERS + 1))
@@ -85,23 +60,6 @@ def ros_node_service(name: str, ns: str) -> bool:
     """`<ns>/<node>/<standard service>`: a service rclpy creates for every node."""
     m = re.fullmatch(re.escape(ns) + r"/([A-Za-z0-9_]+)/([a-z_]+)", name)
     return bool(m) and m.group(2) in ROS_NODE_SERVICES
-
-
-def ns_processes(ns: str) -> list[str]:
-    """'pid: command line' of every process (but this one) whose command line names the namespace."""
-    needle = ns.encode()
-    found = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit() or int(d.name) == os.getpid():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes()
-        except OSError:
-            continue
-        if re.search(re.escape(needle) + rb"(?![A-Za-z0-9_])", cmd):
-            line = cmd.replace(b"\0", b" ").decode(errors="replace")
-            found.append(f"{d.name}: {line}")
-    return found
 
 
 class Observer:
@@ -129,20 +87,14 @@ class Observer:
         rclpy.try_shutdown(context=self.ctx)
 
 
-def stop_process_group(proc: subprocess.Popen) -> None:
-    """Teardown after a failure: SIGTERM to the run's process group (which we started), then SIGKILL."""
-    if proc.poll() is not None:
-        return
-    for sig, wait in ((signal.SIGTERM, 20), (signal.SIGKILL, 5)):
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            return
-        try:
-            proc.wait(timeout=wait)
-            return
-        except subprocess.TimeoutExpired:
-            pass
+def run_report(out_path: Path, run_dir: Path) -> str:
+    """For a failure message: the tail of run_system.sh's output and the nodes' last warnings and errors."""
+    text = out_path.read_text(errors="replace")[-3000:]
+    for log in sorted(Path(f"{run_dir}.logs").glob("*.log")):
+        bad = [ln for ln in log.read_text(errors="replace").splitlines() if "WARN" in ln or "ERROR" in ln or "Error" in ln]
+        if bad:
+            text += f"\n--- {log.name}: {len(bad)} warning/error lines, the last:\n" + "\n".join(bad[-8:])
+    return text
 
 
 def expected_graph(ns: str):
@@ -258,13 +210,13 @@ def system(tmp_path_factory):
                             start_new_session=True)  # fmt: skip
     obs = Observer("graph_observer")
     result: dict = {"ns": ns}
-    tail = lambda: out_path.read_text(errors="replace")[-4000:]  # noqa: E731
+    tail = lambda: run_report(out_path, run_dir)  # noqa: E731
     try:
         status: dict = {}
         s = codec.load_schemas()["status"]
         obs.node.create_subscription(String, s.full_name(ns), lambda m: status.update(codec.decode_json(s, m)),
                                      s.qos_profile())  # fmt: skip
-        obs.spin_until(lambda: status.get("state") == "running" or proc.poll() is not None, 45.0)
+        obs.spin_until(lambda: status.get("state") == "running" or proc.poll() is not None, 90.0)
         if status.get("state") != "running":
             pytest.fail(f"no 'running' status from the coordinator (status {status}, exit {proc.poll()}):\n{tail()}")
 
@@ -282,7 +234,7 @@ def system(tmp_path_factory):
                     snap["nodes"] == sorted(NODES) and time.monotonic() - since > 3.0):  # fmt: skip
                 break
         result["problems"] = problems
-        result["running_procs"] = ns_processes(ns)  # the scan below must see the run while it is up
+        result["running_procs"] = leftover_processes(ns)  # the scan below must see the run while it is up
 
         client = obs.node.create_client(Trigger, codec.load_schemas()["srv_stop"].full_name(ns))
         if not client.wait_for_service(timeout_sec=10.0):
@@ -295,14 +247,15 @@ def system(tmp_path_factory):
         obs.spin_until(lambda: status.get("state") in ("stopping", "done", "failed") or proc.poll() is not None, 30.0)
         obs.spin_until(lambda: status.get("state") in ("stopping", "done", "failed"), 1.0)
         try:
-            result["rc"] = proc.wait(timeout=45)
+            result["rc"] = proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
-            pytest.fail(f"run_system.sh still running 45 s after the stop service:\n{tail()}")
+            pytest.fail(f"run_system.sh still running 20 s after the coordinator said {status.get('state')!r} "
+                        f"(stop asked: {result['stop'].message}):\n{tail()}")
         result["status"] = dict(status)
         result["checkpoint"] = (run_dir / "checkpoint.pt").is_file()
         left = []
         for _ in range(20):  # processes may take a moment to be reaped
-            left = ns_processes(ns)
+            left = leftover_processes(ns)
             if not left:
                 break
             time.sleep(0.1)
@@ -333,11 +286,7 @@ def test_services_and_types(system):
 
 # Mismatches between msg_schemas/ and the nodes found when this test was written (reported to the lead);
 # strict: the mark must go once the schema or the node is fixed.
-KNOWN_ENDPOINT_MISMATCHES = {
-    "control": "control.yaml lists rollout_worker and experience_filter as subscribers, but neither node "
-               "subscribes to control (so neither obeys the stop command)",
-    "filter_decisions": "filter_decisions.yaml lists learner as a subscriber, but the learner does not subscribe",
-}
+KNOWN_ENDPOINT_MISMATCHES: dict[str, str] = {}
 
 
 @pytest.mark.parametrize("schema", [

@@ -16,21 +16,15 @@ from pathlib import Path
 
 import pytest
 
+from nodesys import leftover_processes, params_text
 from serl_ros.core.loop import TIMING_COLUMNS
 from serl_ros.train import main as train_main
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = {
-    "env_id": "Hopper-v5", "total_frames": 1500, "max_episode_steps": 60, "population_size": 4, "elites": 1,
-    "hidden_sizes": "[32, 32]", "batch_size": 32, "learning_starts": 200, "n_m": 32, "go_steps": 5, "go_batch": 32,
-    "test_every": 500, "test_episodes": 2, "ppo_steps_per_update": 4, "ppo_minibatch": 2, "rb_rl_size": 3000,
-    "rb_pop_size": 3000, "individual_buffer_size": 500, "torch_threads": 1, "seed": 3,
-}
 
 
 def params_file(path: Path, **over) -> Path:
-    values = {**TINY, **over}
-    path.write_text("/**:\n  ros__parameters:\n" + "".join(f"    {k}: {v}\n" for k, v in values.items()))
+    path.write_text(params_text(**over))
     return path
 
 
@@ -41,20 +35,6 @@ def rows(run_dir: Path) -> list[dict]:
 
 def algorithmic(rs: list[dict]) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rs]
-
-
-def leftover_processes(marker: str) -> list[str]:
-    """serl_ros processes whose command line mentions `marker` (a run's namespace or params file)."""
-    found = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit() and int(d.name) != os.getpid():
-            try:
-                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            except OSError:
-                continue
-            if marker in cmd and "serl_ros" in cmd and "pytest" not in cmd:
-                found.append(f"{d.name}: {cmd[:160]}")
-    return found
 
 
 def ros2run(*args: str) -> list[str]:

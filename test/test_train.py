@@ -1,7 +1,6 @@
 """The generation loop and `serl-train`: variants, the run directory, reproducibility, resume, bad input."""
 
 import csv
-import math
 
 import pytest
 import torch

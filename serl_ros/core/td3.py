@@ -24,7 +24,6 @@ smoothing noise from the agent's own ``torch.Generator``. This module never impo
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass
 from typing import Sequence
 

@@ -69,6 +69,7 @@ class SerlNode(Node):
         self.state = "starting"
         self.counters: dict[str, Any] = {}
         self.lock = threading.RLock()
+        self._pubs: list[tuple[str, Any, int]] = []  # (schema, publisher, subscriber roles it must reach)
         self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", self.schemas["diagnostics"].qos_profile())
         self.create_timer(float(self.extra["heartbeat_period"]), self._heartbeat)
 
@@ -95,6 +96,8 @@ class SerlNode(Node):
     def publisher(self, name: str):
         s = self.schemas[name]
         pub = self.create_publisher(s.ros_type(), s.full_name(self.ns), s.qos_profile())
+        roles = [r for r in s.subscribers if r != "any"]
+        self._pubs.append((name, pub, len(roles)))
 
         def send(header_or_fields: dict, segments: dict | None = None) -> None:
             msg = encode(s, header_or_fields, segments) if s.is_multiarray else encode_json(s, header_or_fields)
@@ -119,7 +122,7 @@ class SerlNode(Node):
         return self.create_subscription(s.ros_type(), s.full_name(self.ns), on_msg, s.qos_profile(), callback_group=group)
 
     def drop(self, topic: str, err: CodecError) -> None:
-        self.get_logger().warning(self.drops.record(topic, err))
+        self.get_logger().warning(self.drops.record(self.topic(topic) if topic in self.schemas else topic, err))
 
     def drop_stale(self, name: str, detail: str, field: str = "generation") -> None:
         """A well-formed message this node did not ask for or has moved past: dropped like a malformed one."""
@@ -136,13 +139,19 @@ class SerlNode(Node):
         st.hardware_id = f"{socket.gethostname()}:{os.getpid()}"
         st.level = DiagnosticStatus.OK if self.state not in ("failed",) else DiagnosticStatus.ERROR
         st.message = self.state
-        values = {"role": self.ROLE, "state": self.state, "pid": os.getpid(), **self.counters, **self.health()}
+        values = {"role": self.ROLE, "state": self.state, "pid": os.getpid(), "matched": int(self.matched()),
+                  **self.counters, **self.health()}
         values.update(self.drops.as_dict())
         st.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [st]
         self._diag.publish(arr)
+
+    def matched(self) -> bool:
+        """Every publisher has found at least as many subscribers as its schema names roles: until then a
+        message could be lost for good (DDS discovery takes a moment, longer under load)."""
+        return all(pub.get_subscription_count() >= n for _, pub, n in self._pubs)
 
     def shutdown(self) -> None:
         """Called once when the node stops (signal or stop command)."""

@@ -22,7 +22,6 @@ import signal
 import subprocess
 import threading
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import torch
@@ -67,6 +66,7 @@ class Coordinator(SerlNode):
             "sync_mode": ("strict", "strict (reproduces serl-train) or async (the learner trains while workers roll out)"),
             "heartbeat_timeout": (5.0, "seconds without a heartbeat after which a node is reported stale"),
             "start_timeout": (120.0, "seconds to wait for the nodes of the run to appear"),
+            "generation_timeout": (0.0, "fail the run when one generation takes longer than this many seconds (0: no limit)"),
         })
         x = self.extra
         if x["sync_mode"] not in ("strict", "async"):
@@ -102,6 +102,7 @@ class Coordinator(SerlNode):
         self.reports: dict[int, dict] = {}
         self.acks: dict[tuple[str, int], dict] = {}
         self.seen: dict[str, float] = {}
+        self.matched_nodes: dict[str, bool] = {}
         self.subscribe("generation_reports", self.on_report)
         self.subscribe("checkpoint_acks", lambda f: self.acks.__setitem__((f["node"], int(f["generation"])), f))
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, self.schemas["diagnostics"].qos_profile())
@@ -164,6 +165,7 @@ class Coordinator(SerlNode):
             name = st.name[len(self.ns) + 1:] if st.name.startswith(self.ns + "/") else ""
             if name and "/" not in name and name != self.get_name():  # nodes' own heartbeats only
                 self.seen[name] = time.monotonic()
+                self.matched_nodes[name] = any(kv.key == "matched" and kv.value == "1" for kv in st.values)
 
     def dead_children(self) -> list[str]:
         return [n for n, p in self.children.items() if p.poll() is not None]
@@ -202,9 +204,11 @@ class Coordinator(SerlNode):
                           "nodes": self.node_states(), "message": message})
 
     def workers_ok(self) -> bool:
+        """Every required node and a worker heartbeat, and all of them (and this node) have matched the
+        subscribers of their topics, so no message of the first generation is lost to discovery."""
         states = self.node_states()
-        return all(states.get(n) == "ok" for n in REQUIRED) and any(
-            s == "ok" for n, s in states.items() if n.startswith("rollout_worker"))
+        ok = lambda n: states.get(n) == "ok" and self.matched_nodes.get(n, False)  # noqa: E731
+        return self.matched() and all(ok(n) for n in REQUIRED) and any(ok(n) for n in states if n.startswith("rollout_worker"))
 
     # ------------------------------------------------------------ services and signals
     def srv_pause(self, req, res):
@@ -294,7 +298,12 @@ class Coordinator(SerlNode):
             self.state = "running"
             g = self.generation + 1
             self.send_control({"command": "run_generation", "generation": g, "checkpoint_dir": ""})
+            started = time.monotonic()
+            limit = float(self.extra["generation_timeout"])
             while not wait_until(lambda: g in self.reports, 1.0):
+                if limit and time.monotonic() - started > limit:
+                    raise RuntimeError(f"generation {g} took more than generation_timeout = {limit:.0f} s (node logs in "
+                                       f"{self.run.path}); continue with resume:={self.run.path}")
                 if any(n in self.dead_children() for n in REQUIRED):
                     self.check_children()
                 states = self.node_states()

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import queue
 import threading
-import time
 from pathlib import Path
 
 import torch
@@ -63,7 +62,8 @@ class LearnerNode(SerlNode):
                 self.rl_results.setdefault(h["job_id"], result_from_message(h, seg))
 
     def on_kept(self, h: dict, seg: dict) -> None:
-        if h["generation"] < self.last_train_gen:
+        # OPM trials of generation g are expected by the train request of g + 1, which may arrive first
+        if h["generation"] < self.last_train_gen - 1:
             return self.drop_stale("kept", f"generation {h['generation']}; last training {self.last_train_gen}")
         with self.lock:
             self.core.queue_population(result_from_message(h, seg))

@@ -1,0 +1,56 @@
+"""What the node-system tests share: the tiny config every one of them runs, and process bookkeeping."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+from pathlib import Path
+
+# A run of a few seconds: Hopper with 60-step episodes, a population of 4 and 32-32 networks.
+TINY = {
+    "env_id": "Hopper-v5", "total_frames": 1500, "max_episode_steps": 60, "population_size": 4, "elites": 1,
+    "hidden_sizes": "[32, 32]", "batch_size": 32, "learning_starts": 200, "n_m": 32, "go_steps": 5, "go_batch": 32,
+    "test_every": 500, "test_episodes": 2, "ppo_steps_per_update": 4, "ppo_minibatch": 2, "rb_rl_size": 3000,
+    "rb_pop_size": 3000, "individual_buffer_size": 500, "torch_threads": 1, "seed": 3,
+}
+
+
+def params_text(**over) -> str:
+    """TINY (with overrides) as a ROS 2 parameters file, the one format serl-train and every node read."""
+    values = {**TINY, **over}
+    return "/**:\n  ros__parameters:\n" + "".join(f"    {k}: {v}\n" for k, v in values.items())
+
+
+def leftover_processes(marker: str) -> list[str]:
+    """'pid: command line' of every process (but this one) whose command line names `marker` (a run's
+    namespace) as a whole word."""
+    needle = marker.encode()
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if re.search(re.escape(needle) + rb"(?![A-Za-z0-9_])", cmd):
+            found.append(f"{d.name}: " + cmd.replace(b"\0", b" ").decode(errors="replace"))
+    return found
+
+
+def stop_process_group(proc: subprocess.Popen) -> None:
+    """Teardown after a failure: SIGTERM to the run's process group (which we started), then SIGKILL."""
+    if proc.poll() is not None:
+        return
+    for sig, wait in ((signal.SIGTERM, 20), (signal.SIGKILL, 5)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=wait)
+            return
+        except subprocess.TimeoutExpired:
+            pass
