@@ -84,7 +84,7 @@ class SerlNode(Node):
             self.stop()
 
     def stop(self) -> None:
-        """Leave spin() soon, from any thread (the executor then destroys the node)."""
+        """Leave spin() (and main_loop) soon, from any thread (run_node then destroys the node)."""
         self.state = "stopping"
         self.shutdown()
         threading.Thread(target=lambda: (time.sleep(0.2), self.executor_ref.shutdown()), daemon=True).start()
@@ -187,7 +187,16 @@ def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None, thr
         executor = MultiThreadedExecutor(num_threads=threads)
         executor.add_node(node)
         node.executor_ref = executor
-        executor.spin()
+        if hasattr(node, "main_loop"):
+            # torch runs several times slower with 2 threads outside the main thread (seen here: 70 against
+            # 207 TD3 updates/s), so the node's heavy work keeps the main thread and ROS spins beside it.
+            spinner = threading.Thread(target=_spin_quietly, args=(executor, node), daemon=True)
+            spinner.start()
+            node.main_loop()
+            executor.shutdown()
+            spinner.join(timeout=5)
+        else:
+            executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as e:
@@ -200,6 +209,15 @@ def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None, thr
                 node.destroy_node()
         rclpy.try_shutdown()
     return rc
+
+
+def _spin_quietly(executor, node) -> None:
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.shutdown()  # tells main_loop to return
 
 
 def wait_until(predicate: Callable[[], bool], timeout: float | None, stop: Callable[[], bool] = lambda: False,

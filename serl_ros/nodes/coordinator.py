@@ -118,7 +118,6 @@ class Coordinator(SerlNode):
         signal.signal(signal.SIGINT, self.on_signal)
         signal.signal(signal.SIGTERM, self.on_signal)
         self.test_score = math.nan
-        threading.Thread(target=self.main_loop, daemon=True).start()
 
     def on_report(self, f: dict) -> None:
         if int(f["generation"]) != self.generation + 1:

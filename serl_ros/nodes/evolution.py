@@ -14,6 +14,7 @@ One generation runs per `run_generation` command from the coordinator.
 from __future__ import annotations
 
 import math
+import queue
 import threading
 import time
 from pathlib import Path
@@ -234,7 +235,17 @@ class EvolutionNode(SerlNode):
         self.subscribe("rl_actor", self.learner.on_actor, {"n_params": s.n_params})
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, self.schemas["diagnostics"].qos_profile())
         self.busy = False
+        self.todo: queue.Queue = queue.Queue()
         self.state = "ready"
+
+    def main_loop(self) -> None:
+        """Generations in the main thread (torch is much slower outside it); ROS spins beside (run_node)."""
+        while not self.stopping.is_set():
+            try:
+                job = self.todo.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            job()
 
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
@@ -246,7 +257,7 @@ class EvolutionNode(SerlNode):
         cmd = f["command"]
         if cmd == "run_generation" and not self.busy and int(f["generation"]) == self.trainer.generation + 1:
             self.busy = True
-            threading.Thread(target=self._generation, daemon=True).start()
+            self.todo.put(self._generation)
         elif cmd == "checkpoint":
             threading.Thread(target=self._checkpoint, args=(f,), daemon=True).start()
         elif cmd == "stop":

@@ -52,7 +52,6 @@ class LearnerNode(SerlNode):
         self.subscribe("go_requests", self.on_go_request, {"n_params": self.shapes.n_params})
         self._stop = threading.Event()
         self.publish_actor(generation=0)
-        threading.Thread(target=self._work, daemon=True).start()
         self.state = "ready"
 
     # ------------------------------------------------------------ data in
@@ -114,7 +113,12 @@ class LearnerNode(SerlNode):
             loss = self.core.run_updates(owed, self.t_frac)
             rep = self.core.report(owed, self.t_frac, loss)
         else:
-            self.owed += owed
+            # bounded lag: what earlier requests still owe is trained now; this request's updates run in the
+            # background while the next generation rolls out (at most one generation behind)
+            if self.owed:
+                self.core.run_updates(self.owed, self.t_frac)
+                self.counters["updates_since_report"] = self.counters.get("updates_since_report", 0) + self.owed
+            self.owed = owed
             rep = self.core.report(self.counters.pop("updates_since_report", 0), self.t_frac, float("nan"))
         self.version += 1
         self.publish_actor(int(f["generation"]))
@@ -145,7 +149,8 @@ class LearnerNode(SerlNode):
         except Exception as e:  # report, do not die: the coordinator decides
             self.send_ack({"node": "learner", "generation": f["generation"], "path": str(path), "ok": False, "error": str(e)})
 
-    def _work(self) -> None:
+    def main_loop(self) -> None:
+        """Requests in arrival order, in the main thread (see run_node); async: background updates between."""
         while not self._stop.is_set():
             try:
                 what, f = self.requests.get(timeout=0.01 if self.owed else 0.1)
