@@ -54,3 +54,13 @@ def stop_process_group(proc: subprocess.Popen) -> None:
             return
         except subprocess.TimeoutExpired:
             pass
+
+
+def run_report(out_path: Path, run_dir: Path) -> str:
+    """For a failure message: the tail of run_system.sh's output and the nodes' last warnings and errors."""
+    text = out_path.read_text(errors="replace")[-3000:]
+    for log in sorted(Path(f"{run_dir}.logs").glob("*.log")):
+        bad = [ln for ln in log.read_text(errors="replace").splitlines() if "WARN" in ln or "ERROR" in ln or "Error" in ln]
+        if bad:
+            text += f"\n--- {log.name}: {len(bad)} warning/error lines, the last:\n" + "\n".join(bad[-8:])
+    return text

@@ -50,7 +50,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String  # noqa: E402
 
-from nodesys import params_text, stop_process_group  # noqa: E402
+from nodesys import run_report, params_text, stop_process_group  # noqa: E402
 from serl_ros import codec  # noqa: E402
 from serl_ros.core.config import load_config  # noqa: E402
 from serl_ros.core.loop import TIMING_COLUMNS, shapes_for  # noqa: E402
@@ -356,16 +356,6 @@ def _drop_key_topic(key: str, ns: str) -> tuple[str, str] | None:
     if topic.startswith(ns + "/"):
         topic = topic[len(ns) + 1:]
     return topic, m.group(2)
-
-
-def run_report(out_path: Path, run_dir: Path) -> str:
-    """For a failure message: the tail of run_system.sh's output and the nodes' last warnings and errors."""
-    text = out_path.read_text(errors="replace")[-3000:]
-    for log in sorted(Path(f"{run_dir}.logs").glob("*.log")):
-        bad = [ln for ln in log.read_text(errors="replace").splitlines() if "WARN" in ln or "ERROR" in ln or "Error" in ln]
-        if bad:
-            text += f"\n--- {log.name}: {len(bad)} warning/error lines, the last:\n" + "\n".join(bad[-8:])
-    return text
 
 
 class Injector:

@@ -32,7 +32,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from nodesys import leftover_processes, params_text, stop_process_group  # noqa: E402
+from nodesys import run_report, leftover_processes, params_text, stop_process_group  # noqa: E402
 from serl_ros import codec  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -85,16 +85,6 @@ class Observer:
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
-
-
-def run_report(out_path: Path, run_dir: Path) -> str:
-    """For a failure message: the tail of run_system.sh's output and the nodes' last warnings and errors."""
-    text = out_path.read_text(errors="replace")[-3000:]
-    for log in sorted(Path(f"{run_dir}.logs").glob("*.log")):
-        bad = [ln for ln in log.read_text(errors="replace").splitlines() if "WARN" in ln or "ERROR" in ln or "Error" in ln]
-        if bad:
-            text += f"\n--- {log.name}: {len(bad)} warning/error lines, the last:\n" + "\n".join(bad[-8:])
-    return text
 
 
 def expected_graph(ns: str):
