@@ -34,7 +34,7 @@ def summarize(name: str, run_dir: Path, wall: float) -> dict:
     frames = int(rs[-1]["frames"])
     updates = sum(int(r["updates"]) for r in rs)
     return {"name": name, "wall": wall, "frames": frames, "gens": len(rs), "updates": updates,
-            "test": rs[-1]["test_score"], "rows": rs}
+            "test": rs[-1]["test_score"], "rows": rs, "gen_wall": float(rs[-1]["wall_s"])}
 
 
 def codec_cost() -> tuple[float, float]:
@@ -100,16 +100,18 @@ def main() -> None:
         print(f"  {setup}: {wall:.1f} s", flush=True)
     base = next((r for r in results if r["name"] == "inprocess"), None)
     print(f"\n{'setup':10s} {'wall s':>8s} {'x in-proc':>9s} {'frames':>7s} {'frames/s':>9s} {'updates':>8s} {'upd/s':>7s} "
-          f"{'gens':>5s} {'msg s/gen':>9s} {'test':>8s}")
+          f"{'gens':>5s} {'msg s/gen':>9s} {'gen s':>7s} {'x':>5s} {'test':>8s}")
     for r in results:
         ratio = r["wall"] / base["wall"] if base else float("nan")
         per_gen = (r["wall"] - base["wall"]) / r["gens"] if base and r["name"].startswith("strict") else float("nan")
         print(f"{r['name']:10s} {r['wall']:8.1f} {ratio:9.2f} {r['frames']:7d} {r['frames'] / r['wall']:9.1f} "
-              f"{r['updates']:8d} {r['updates'] / r['wall']:7.1f} {r['gens']:5d} {per_gen:9.3f} {r['test']:>8s}")
+              f"{r['updates']:8d} {r['updates'] / r['wall']:7.1f} {r['gens']:5d} {per_gen:9.3f} {r['gen_wall']:7.1f} "
+              f"{r['gen_wall'] / base['gen_wall'] if base else float('nan'):5.2f} {r['test']:>8s}")
     t_job, t_roll = codec_cost()
     print(f"\ncodec: encode+decode of one Hopper job (70k params) {1e3 * t_job:.2f} ms; "
           f"of one 1,000-step rollout {1e3 * t_roll:.2f} ms")
-    print("wall-clock includes process start-up and discovery (a few seconds) for the node system.")
+    print("wall s: the whole command, with process start-up, discovery and the final checkpoint; gen s: the sum of "
+          "the generations' own time (metrics.csv wall_s), and x its ratio to in-process.")
 
 
 if __name__ == "__main__":

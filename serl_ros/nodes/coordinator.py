@@ -49,9 +49,9 @@ def _die_with_parent() -> None:
 
 def single_thread_env(exe: str, sync_mode: str, torch_threads: int) -> dict[str, str]:
     """Thread pools for a child. The nodes share the machine's cores: idle BLAS/OpenMP threads that spin in one
-    process slow down the others badly on 2 cores. Only the learner in strict mode (which trains while the
-    others wait) keeps the configured `torch_threads` (0 = all cores)."""
-    if exe == "learner" and sync_mode == "strict" and torch_threads != 1:
+    process slow down the others badly on 2 cores. In strict mode the learner and evolution (whose torch work
+    runs while the others wait) keep the configured `torch_threads` (0 = all cores)."""
+    if exe in ("learner", "evolution") and sync_mode == "strict" and torch_threads != 1:
         return {}
     return {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
