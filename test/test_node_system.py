@@ -37,6 +37,19 @@ def algorithmic(rs: list[dict]) -> list[dict]:
     return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rs]
 
 
+def same_run(got: list[dict], expected: list[dict], run_dir: Path) -> None:
+    """Strict mode's promise, with a failure message that says where the runs part (and the node logs)."""
+    if got == expected:
+        return
+    diffs = [(i + 1, {k: (a.get(k), b.get(k)) for k in b if a.get(k) != b.get(k)}) for i, (a, b) in enumerate(zip(got, expected))]
+    first = next(((g, d) for g, d in diffs if d), None)
+    logs = ""
+    for log in sorted(Path(f"{run_dir}.logs").glob("*.log")) if Path(f"{run_dir}.logs").exists() else []:
+        lines = [ln for ln in log.read_text(errors="replace").splitlines() if "WARN" in ln or "ERROR" in ln]
+        logs += f"\n{log.name}: " + " | ".join(lines[-5:])
+    pytest.fail(f"{len(got)} vs {len(expected)} generations; first difference (got, expected): {first}{logs}")
+
+
 def ros2run(*args: str) -> list[str]:
     """`ros2 run serl_ros ...` as scripts/ros2run does it, in an environment prepared by scripts/setup.sh."""
     return ["bash", "-c", f'SERL_ROS_QUIET=1 . "{REPO}/scripts/setup.sh" && exec "{REPO}/scripts/ros2run" serl_ros "$@"', "ros2run", *args]
@@ -84,7 +97,7 @@ def test_strict_two_workers_reproduces_serl_train(reference, tmp_path):
     proc = start_system(params, tmp_path / "run", 2, "strict", ns)
     out = finish(proc)
     assert proc.returncode == 0, out[-3000:]
-    assert algorithmic(rows(tmp_path / "run")) == expected
+    same_run(algorithmic(rows(tmp_path / "run")), expected, tmp_path / "run")
     assert (tmp_path / "run" / "checkpoint.pt").exists() and (tmp_path / "run" / "learning_curve.png").exists()
     assert not leftover_processes(ns)
 
@@ -110,7 +123,7 @@ def test_worker_killed_mid_generation_loses_no_evaluation(reference, tmp_path):
     out = finish(proc)
     assert proc.returncode == 0, out[-3000:]
     # every individual kept its evaluation and the run is the same as without the fault
-    assert algorithmic(rows(tmp_path / "run")) == expected
+    same_run(algorithmic(rows(tmp_path / "run")), expected, tmp_path / "run")
     assert "rollout workers lost so far: rollout_worker_1" in out
     evo_log = (tmp_path / "run.logs" / "evolution.log").read_text()
     assert "rollout worker rollout_worker_1 lost" in evo_log
