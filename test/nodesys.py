@@ -6,6 +6,7 @@ import os
 import re
 import signal
 import subprocess
+import time
 from pathlib import Path
 
 # A run of a few seconds: Hopper with 60-step episodes, a population of 4 and 32-32 networks.
@@ -64,3 +65,14 @@ def run_report(out_path: Path, run_dir: Path) -> str:
         if bad:
             text += f"\n--- {log.name}: {len(bad)} warning/error lines, the last:\n" + "\n".join(bad[-8:])
     return text
+
+
+def spin_until(executor, predicate, timeout: float, poll: float = 0.05) -> bool:
+    """Spin a test's own rclpy executor until `predicate()` holds or `timeout` seconds pass."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if predicate():
+            return True
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=poll)

@@ -50,7 +50,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String  # noqa: E402
 
-from nodesys import run_report, params_text, stop_process_group  # noqa: E402
+from nodesys import run_report, spin_until, params_text, stop_process_group  # noqa: E402
 from serl_ros import codec  # noqa: E402
 from serl_ros.core.config import load_config  # noqa: E402
 from serl_ros.core.loop import TIMING_COLUMNS, shapes_for  # noqa: E402
@@ -407,13 +407,7 @@ class Injector:
         return out
 
     def spin_until(self, predicate, timeout: float, poll: float = 0.05) -> bool:
-        deadline = time.monotonic() + timeout
-        while True:
-            if predicate():
-                return True
-            if time.monotonic() > deadline:
-                return False
-            self.executor.spin_once(timeout_sec=poll)
+        return spin_until(self.executor, predicate, timeout, poll)
 
     def matched(self) -> list[str]:
         """Topics whose publisher is not yet matched with the subscription of every node that should listen

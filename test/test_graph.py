@@ -32,7 +32,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from nodesys import run_report, leftover_processes, params_text, stop_process_group  # noqa: E402
+from nodesys import run_report, spin_until, leftover_processes, params_text, stop_process_group  # noqa: E402
 from serl_ros import codec  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -73,13 +73,7 @@ class Observer:
         self.executor.add_node(self.node)
 
     def spin_until(self, predicate, timeout: float, poll: float = 0.05) -> bool:
-        deadline = time.monotonic() + timeout
-        while True:
-            if predicate():
-                return True
-            if time.monotonic() > deadline:
-                return False
-            self.executor.spin_once(timeout_sec=poll)
+        return spin_until(self.executor, predicate, timeout, poll)
 
     def close(self) -> None:
         self.executor.shutdown()
