@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from nodesys import leftover_processes, params_text
+from nodesys import leftover_processes, params_text, stop_process_group
 from serl_ros.core.loop import TIMING_COLUMNS
 from serl_ros.train import main as train_main
 
@@ -59,18 +59,27 @@ def start_system(params: Path, run_dir: Path, workers: int, mode: str, ns: str, 
     env = {**os.environ, "SERL_NS": ns}
     if worker_pids is not None:
         env["SERL_WORKER_PIDS"] = str(worker_pids)
-    return subprocess.Popen([str(REPO / "test" / "run_system.sh"), str(params), str(run_dir), str(workers), mode, "--", *extra],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    return launch([str(REPO / "test" / "run_system.sh"), str(params), str(run_dir), str(workers), mode, "--", *extra],
+                  Path(f"{run_dir}.out"), env)
 
 
-def finish(proc: subprocess.Popen, timeout: float = 120) -> str:
+def launch(cmd: list[str], out_path: Path, env: dict | None = None) -> subprocess.Popen:
+    """Start `cmd` in its own process group with its output in a file, never a pipe: a pipe nobody reads
+    while the test waits on something else fills up and blocks the run (the CI hang of the first session)."""
+    with open(out_path, "w") as out:
+        proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    proc.out_path = out_path
+    return proc
+
+
+def finish(proc: subprocess.Popen, timeout: float = 180) -> str:
+    """Wait for a launched run to exit (at most `timeout` s, then kill its group and fail); its output."""
     try:
-        out, _ = proc.communicate(timeout=timeout)
+        proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, _ = proc.communicate()
-        pytest.fail(f"the system did not finish in {timeout} s:\n{out[-3000:]}")
-    return out
+        stop_process_group(proc)
+        pytest.fail(f"the system did not finish in {timeout} s:\n{proc.out_path.read_text(errors='replace')[-3000:]}")
+    return proc.out_path.read_text(errors="replace")
 
 
 def wait_rows(run_dir: Path, n: int, timeout: float = 60) -> None:
@@ -137,7 +146,7 @@ def test_stopped_system_resumes_from_its_checkpoint(reference, tmp_path):
     ns = f"/resume_{os.getpid()}"
     coord = ros2run("coordinator", "--ros-args", "--params-file", str(params), "-p", f"namespace:={ns}", "-p", f"run_dir:={run}")
     env = {**os.environ}
-    proc = subprocess.Popen(coord, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = launch(coord, tmp_path / "first.out", env)
     wait_rows(run, 2)
     proc.send_signal(signal.SIGINT)
     out = finish(proc)
@@ -148,7 +157,7 @@ def test_stopped_system_resumes_from_its_checkpoint(reference, tmp_path):
     import torch
 
     assert torch.load(run / "checkpoint.pt", weights_only=True)["trainer"]["loop"]["generation"] == n
-    proc = subprocess.Popen(ros2run("coordinator", "--ros-args", "-p", f"namespace:={ns}", "-p", f"resume:={run}"), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = launch(ros2run("coordinator", "--ros-args", "-p", f"namespace:={ns}", "-p", f"resume:={run}"), tmp_path / "resumed.out", env)
     out = finish(proc)
     assert proc.returncode == 0, out[-3000:]
     assert algorithmic(rows(run)) == expected
@@ -202,6 +211,8 @@ def test_silent_node_is_reported_and_a_late_duplicate_is_ignored(reference, tmp_
         deadline = time.time() + 60
         while time.time() < deadline and not ((tmp_path / "run" / "metrics.csv").exists() and len(rows(tmp_path / "run")) >= 2):
             ex.spin_once(timeout_sec=0.1)
+        if seen["first_rollout"] is None or not (tmp_path / "run" / "metrics.csv").exists() or len(rows(tmp_path / "run")) < 2:
+            pytest.fail(f"no second generation within 60 s:\n{proc.out_path.read_text(errors='replace')[-3000:]}")
         victim = int(pids.read_text().split()[1])
         os.kill(victim, signal.SIGSTOP)
         stopped_at[0] = time.monotonic()
@@ -209,12 +220,12 @@ def test_silent_node_is_reported_and_a_late_duplicate_is_ignored(reference, tmp_
         while time.monotonic() - stopped_at[0] < 6:
             ex.spin_once(timeout_sec=0.1)
         os.kill(victim, signal.SIGCONT)
-        while proc.poll() is None:
+        deadline = time.monotonic() + 180
+        while proc.poll() is None and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.1)
-        out = finish(proc)
+        out = finish(proc, 1)
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+        stop_process_group(proc)
         node.destroy_node()
         rclpy.shutdown(context=ctx)
     assert proc.returncode == 0, out[-3000:]
@@ -238,8 +249,8 @@ def test_pause_checkpoint_resume_stop_services(tmp_path):
     params = params_file(tmp_path / "params.yaml", total_frames=100000)
     run = tmp_path / "run"
     ns = f"/srv_{os.getpid()}"
-    proc = subprocess.Popen(ros2run("coordinator", "--ros-args", "--params-file", str(params), "-p", f"namespace:={ns}",
-                                    "-p", f"run_dir:={run}"), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = launch(ros2run("coordinator", "--ros-args", "--params-file", str(params), "-p", f"namespace:={ns}",
+                          "-p", f"run_dir:={run}"), tmp_path / "coordinator.out")
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node("srv_probe", context=ctx)
@@ -279,8 +290,7 @@ def test_pause_checkpoint_resume_stop_services(tmp_path):
         call("stop")
         out = finish(proc)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        stop_process_group(proc)
         node.destroy_node()
         rclpy.shutdown(context=ctx)
     assert proc.returncode == 0, out[-3000:]

@@ -165,14 +165,16 @@ def test_sigint_finishes_the_generation_checkpoints_and_resumes(tmp_path):
 
     d = tmp_path / "sig"
     cmd = [sys.executable, "-m", "serl_ros.train"] + _args(d, "total_frames=100000")
-    proc = subprocess.Popen(cmd, cwd=os.path.dirname(os.path.dirname(__file__)), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    # output to files, not pipes: nobody reads a pipe while the test waits for the generations
+    with open(tmp_path / "out.txt", "w") as fo, open(tmp_path / "err.txt", "w") as fe:
+        proc = subprocess.Popen(cmd, cwd=os.path.dirname(os.path.dirname(__file__)), stdout=fo, stderr=fe, text=True)
     try:
         deadline = time.time() + 60
         while time.time() < deadline and not ((d / "metrics.csv").exists() and len(_rows(d)) >= 2):
             time.sleep(0.2)
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
+        proc.wait(timeout=60)
+        out, err = (tmp_path / "out.txt").read_text(), (tmp_path / "err.txt").read_text()
     finally:
         if proc.poll() is None:
             proc.kill()

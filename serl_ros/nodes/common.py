@@ -69,7 +69,8 @@ class SerlNode(Node):
         self.state = "starting"
         self.counters: dict[str, Any] = {}
         self.lock = threading.RLock()
-        self._pubs: list[tuple[str, Any, int]] = []  # (schema, publisher, subscriber roles it must reach)
+        self._pubs: list[tuple[str, Any, list[str]]] = []  # (schema, publisher, subscriber roles it must reach)
+        self._subs: list[tuple[str, Any, list[str]]] = []  # (schema, subscription, publisher roles it must hear)
         self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", self.schemas["diagnostics"].qos_profile())
         self.create_timer(float(self.extra["heartbeat_period"]), self._heartbeat)
 
@@ -96,8 +97,7 @@ class SerlNode(Node):
     def publisher(self, name: str):
         s = self.schemas[name]
         pub = self.create_publisher(s.ros_type(), s.full_name(self.ns), s.qos_profile())
-        roles = [r for r in s.subscribers if r != "any"]
-        self._pubs.append((name, pub, len(roles)))
+        self._pubs.append((name, pub, [r for r in s.subscribers if r != "any"]))
 
         def send(header_or_fields: dict, segments: dict | None = None) -> None:
             msg = encode(s, header_or_fields, segments) if s.is_multiarray else encode_json(s, header_or_fields)
@@ -119,7 +119,9 @@ class SerlNode(Node):
             except CodecError as e:
                 self.drop(name, e)
 
-        return self.create_subscription(s.ros_type(), s.full_name(self.ns), on_msg, s.qos_profile(), callback_group=group)
+        sub = self.create_subscription(s.ros_type(), s.full_name(self.ns), on_msg, s.qos_profile(), callback_group=group)
+        self._subs.append((name, sub, [r for r in s.publishers if r != "any" and r != self.ROLE]))
+        return sub
 
     def drop(self, topic: str, err: CodecError) -> None:
         self.get_logger().warning(self.drops.record(self.topic(topic) if topic in self.schemas else topic, err))
@@ -149,9 +151,22 @@ class SerlNode(Node):
         self._diag.publish(arr)
 
     def matched(self) -> bool:
-        """Every publisher has found at least as many subscribers as its schema names roles: until then a
-        message could be lost for good (DDS discovery takes a moment, longer under load)."""
-        return all(pub.get_subscription_count() >= n for _, pub, n in self._pubs)
+        """Discovery is complete for this node: until then a message could be lost for good (DDS discovery
+        takes a moment, longer under load, and a volatile reader never gets what was sent before it matched).
+
+        For every publisher: a node of each subscriber role of its schema is in the graph, in this
+        namespace, and the writer has matched every subscription the graph shows (a count alone is fooled
+        by an extra listener such as `ros2 topic echo`). The same for every subscription and the publisher
+        roles. A node's role is its name or its name's prefix before `_<k>` (rollout_worker_2)."""
+        return all(self.endpoint_matched(*e, True) for e in self._pubs) and all(self.endpoint_matched(*e, False) for e in self._subs)
+
+    def endpoint_matched(self, name: str, endpoint, roles: list[str], is_publisher: bool) -> bool:
+        topic = self.topic(name)
+        peers = self.get_subscriptions_info_by_topic(topic) if is_publisher else self.get_publishers_info_by_topic(topic)
+        here = [i for i in peers if "/" + i.node_namespace.strip("/") == self.ns]
+        present = all(any(i.node_name == r or i.node_name.startswith(r + "_") for i in here) for r in roles)
+        count = endpoint.get_subscription_count() if is_publisher else endpoint.get_publisher_count()
+        return present and count >= len(peers)
 
     def shutdown(self) -> None:
         """Called once when the node stops (signal or stop command)."""

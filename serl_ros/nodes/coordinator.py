@@ -37,6 +37,7 @@ from .common import SerlNode, run_node, wait_until
 
 STATEFUL = ("evolution", "learner")
 REQUIRED = ("evolution", "learner", "experience_filter")
+COMMAND_RETRY = 10.0  # seconds: run_generation is sent again while its report has not come
 
 
 def _die_with_parent() -> None:
@@ -297,9 +298,12 @@ class Coordinator(SerlNode):
             self.state = "running"
             g = self.generation + 1
             self.send_control({"command": "run_generation", "generation": g, "checkpoint_dir": ""})
-            started = time.monotonic()
+            started = asked = time.monotonic()
             limit = float(self.extra["generation_timeout"])
             while not wait_until(lambda: g in self.reports, 1.0):
+                if time.monotonic() - asked > COMMAND_RETRY:  # the command or the report may be lost: ask again
+                    asked = time.monotonic()                   # (evolution runs a generation once, resends its report)
+                    self.send_control({"command": "run_generation", "generation": g, "checkpoint_dir": ""})
                 if limit and time.monotonic() - started > limit:
                     raise RuntimeError(f"generation {g} took more than generation_timeout = {limit:.0f} s (node logs in "
                                        f"{self.run.path}); continue with resume:={self.run.path}")

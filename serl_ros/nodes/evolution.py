@@ -31,9 +31,10 @@ from .common import SerlNode, result_from_message, run_node, wait_until
 class RemoteExecutor:
     """Runs jobs on the rollout workers that are alive (heard on /diagnostics within `worker_timeout`)."""
 
-    def __init__(self, node: "EvolutionNode", worker_timeout: float, in_flight: int = 2):
-        self.node, self.timeout, self.in_flight = node, worker_timeout, in_flight
-        self.workers: dict[str, float] = {}  # name → last heartbeat (monotonic)
+    def __init__(self, node: "EvolutionNode", worker_timeout: float, job_retry: float = 0.0, in_flight: int = 2):
+        self.node, self.timeout, self.retry, self.in_flight = node, worker_timeout, job_retry, in_flight
+        self.workers: dict[str, float] = {}  # name → last heartbeat that said its discovery is complete (monotonic)
+        self.resent = 0
         self.results: dict[str, object] = {}
         self.wanted: set[str] = set()
         self.completed: set[str] = set()
@@ -41,8 +42,10 @@ class RemoteExecutor:
         self.duplicates = 0
         self.send = node.publisher("jobs")
 
-    def heartbeat(self, name: str) -> None:
-        self.workers[name] = time.monotonic()
+    def heartbeat(self, name: str, matched: bool) -> None:
+        """A worker gets jobs once its heartbeat says it has matched us (`jobs`) and its listeners (`rollouts`)."""
+        if matched or name in self.workers:
+            self.workers[name] = time.monotonic()
 
     def alive(self) -> list[str]:
         now = time.monotonic()
@@ -68,16 +71,22 @@ class RemoteExecutor:
         with node.lock:
             self.wanted |= {j.job_id for j in jobs}
         todo = list(jobs)
-        assigned: dict[str, tuple[str, object]] = {}  # job_id → (worker, job)
+        assigned: dict[str, tuple[str, object, float]] = {}  # job_id → (worker, job, when sent)
         while True:
             with node.lock:
                 done = all(j.job_id in self.results for j in jobs)
             if done or node.stopping.is_set():
                 break
             alive = set(self.alive())
-            for jid, (w, job) in list(assigned.items()):
+            now = time.monotonic()
+            for jid, (w, job, sent) in list(assigned.items()):
                 if jid in self.results:
                     del assigned[jid]
+                elif self.retry and w in alive and now - sent > self.retry:  # a lost job or result: send it again
+                    assigned[jid] = (w, job, now)
+                    self.resent += 1
+                    node.get_logger().warning(f"no result for job {jid} from {w} after {self.retry:.0f} s: sent again")
+                    self._publish(job, w)
                 elif w not in alive:  # its worker went silent: give the job to another one
                     del assigned[jid]
                     todo.insert(0, job)
@@ -86,13 +95,13 @@ class RemoteExecutor:
                         node.get_logger().error(f"rollout worker {w} lost (no heartbeat for {self.timeout:.0f} s); "
                                                 f"its jobs go to {sorted(alive) or 'the next worker that appears'}")
             load = {w: 0 for w in alive}
-            for w, _ in assigned.values():
+            for w, _, _ in assigned.values():
                 if w in load:
                     load[w] += 1
             while todo and load and min(load.values()) < self.in_flight:
                 w = min(load, key=lambda x: (load[x], x))
                 job = todo.pop(0)
-                assigned[job.job_id] = (w, job)
+                assigned[job.job_id] = (w, job, time.monotonic())
                 load[w] += 1
                 self._publish(job, w)
             time.sleep(0.001)
@@ -214,9 +223,13 @@ class EvolutionNode(SerlNode):
     ROLE = "evolution"
 
     def __init__(self):
-        super().__init__("evolution", {"worker_timeout": (5.0, "seconds without a heartbeat after which a rollout worker is lost")})
+        super().__init__("evolution", {
+            "worker_timeout": (5.0, "seconds without a heartbeat after which a rollout worker is lost"),
+            "job_retry": (60.0, "seconds after which a job with no result is sent again, to the same live worker "
+                                "(a lost message; the late duplicate is ignored); 0: never")})
         self.stopping = threading.Event()
-        self.remote_jobs = RemoteExecutor(self, float(self.extra["worker_timeout"]))
+        self.remote_jobs = RemoteExecutor(self, float(self.extra["worker_timeout"]), float(self.extra["job_retry"]))
+        self.last_report: dict | None = None
         self.learner = RemoteLearner(self)
         self.filter = RemoteFilter(self)
         self.trainer = Trainer(self.cfg, self.remote_jobs, self.learner, self.filter, shapes=shapes_for(self.cfg))
@@ -251,13 +264,15 @@ class EvolutionNode(SerlNode):
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
             if values.get("role") == "rollout_worker" and st.name.startswith(self.ns + "/"):
-                self.remote_jobs.heartbeat(st.name[len(self.ns) + 1:])
+                self.remote_jobs.heartbeat(st.name[len(self.ns) + 1:], values.get("matched") == "1")
 
     def on_command(self, f: dict) -> None:
         cmd = f["command"]
         if cmd == "run_generation" and not self.busy and int(f["generation"]) == self.trainer.generation + 1:
             self.busy = True
             self.todo.put(self._generation)
+        elif cmd == "run_generation" and not self.busy and self.last_report and self.last_report["generation"] == int(f["generation"]):
+            self.send_report(self.last_report)  # asked again for a generation already run: its report was lost
         elif cmd == "checkpoint":
             threading.Thread(target=self._checkpoint, args=(f,), daemon=True).start()
         elif cmd == "stop":
@@ -271,7 +286,8 @@ class EvolutionNode(SerlNode):
             row["pending_kept"] = ";".join(self.trainer.pending_kept)
             row["workers_lost"] = ";".join(self.remote_jobs.lost)
             row["done"] = int(self.trainer.done)
-            self.send_report({"generation": st.generation, "row": row})
+            self.last_report = {"generation": st.generation, "row": row}
+            self.send_report(self.last_report)
             self.state = "ready"
         except RuntimeError as e:
             if not self.stopping.is_set():
@@ -292,7 +308,8 @@ class EvolutionNode(SerlNode):
 
     def health(self) -> dict:
         return {"generation": self.trainer.generation, "frames": self.trainer.frames, "workers": ",".join(self.remote_jobs.alive()),
-                "workers_lost": ",".join(self.remote_jobs.lost), "duplicate_results": self.remote_jobs.duplicates}
+                "workers_lost": ",".join(self.remote_jobs.lost), "duplicate_results": self.remote_jobs.duplicates,
+                "jobs_resent": self.remote_jobs.resent}
 
     def shutdown(self) -> None:
         self.stopping.set()
