@@ -14,6 +14,7 @@ VERSION = "0.1.0"  # keep in step with package.xml and serl_ros/__init__.py
 # Every executable of the package: "name = module:function". `ros2 run serl_ros <name>` runs it.
 CONSOLE_SCRIPTS = [
     "serl-train = serl_ros.train:main",
+    "serl-suite = serl_ros.suite:main",
     "coordinator = serl_ros.nodes.coordinator:main",
     "rollout_worker = serl_ros.nodes.rollout_worker:main",
     "evolution = serl_ros.nodes.evolution:main",

@@ -1,0 +1,363 @@
+"""`serl-suite report`: the paper's tables and plots from a suite's run directories (see serl_ros.suite).
+
+Reads only text: each run's suite.json, config.yaml and metrics.csv (and, for Table XI, the champion from
+checkpoint.pt through `torch.load(weights_only=True)`). Writes to the report folder:
+
+- scores.md / scores.csv       Table V–VIII style: final test score Mean ± Std (rank) per environment and the
+                               average rank (Ant-Maze environments go to antmaze.*, Table X style)
+- antmaze.md / antmaze.csv     Table X style: Mean (Maximum, Median) of the final test score
+- memg.md / memg.csv           Table XI style: total cost (k$) and emission (t) on the 125 test days
+- timing.md / timing.csv       Table IX style: seconds per 10,000 frames, and frames/s, updates/s and the
+                               share of wall-clock of every phase
+- curves_<env>.png             test score against frames, mean ± std over seeds, one line per variant
+- diag_<env>_<label>.png       per-individual return, filter rejections, operators, RL vs population
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .core.loop import PHASES
+from .suite import STATE_FILE
+
+ANTMAZE_PREFIX = "AntMaze"
+MEMG_ENV = "serl_ros/MEMG-v0"
+
+
+@dataclass
+class Run:
+    path: Path
+    env: str
+    label: str
+    variant: str
+    seed: int
+    frames_budget: int
+    rows: list[dict]
+    params: dict
+
+    @property
+    def curve(self) -> list[tuple[int, float]]:
+        return [(int(r["frames"]), float(r["test_score"])) for r in self.rows if r.get("test_score") not in ("", None)]
+
+    @property
+    def final(self) -> float:
+        c = self.curve
+        return c[-1][1] if c else math.nan
+
+    def col(self, name: str) -> np.ndarray:
+        return np.array([_num(r.get(name)) for r in self.rows])
+
+
+def _num(x) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def collect(out: Path) -> tuple[list[Run], list[str]]:
+    """Every finished run under out/runs (and a note for each one that is not finished or unreadable)."""
+    runs, notes = [], []
+    for state_file in sorted((out / "runs").rglob(STATE_FILE)):
+        d = state_file.parent
+        try:
+            st = json.loads(state_file.read_text())
+            if st.get("status") != "done":
+                notes.append(f"{d}: not finished ({st.get('status')}); left out")
+                continue
+            with open(d / "metrics.csv", newline="") as f:
+                rows = list(csv.DictReader(f))
+            params = (yaml.safe_load((d / "config.yaml").read_text()) or {}).get("/**", {}).get("ros__parameters", {})
+        except (OSError, ValueError, yaml.YAMLError, AttributeError) as e:
+            notes.append(f"{d}: unreadable ({e}); left out")
+            continue
+        runs.append(Run(d, st["env"], st["label"], st["variant"], int(st["seed"]), int(st["frames"]), rows, params))
+    return runs, notes
+
+
+def groups(runs: list[Run]) -> dict[str, dict[str, list[Run]]]:
+    """env → label → runs (sorted by seed)."""
+    g: dict[str, dict[str, list[Run]]] = {}
+    for r in runs:
+        g.setdefault(r.env, {}).setdefault(r.label, []).append(r)
+    for labels in g.values():
+        for rs in labels.values():
+            rs.sort(key=lambda r: r.seed)
+    return g
+
+
+def ranks(means: dict[str, float]) -> dict[str, float]:
+    """Rank 1 = highest mean; ties share the average of their ranks; NaN ranks last."""
+    order = sorted(means, key=lambda k: (-(means[k]) if means[k] == means[k] else math.inf))
+    out: dict[str, float] = {}
+    i = 0
+    while i < len(order):
+        j = i
+        while j + 1 < len(order) and means[order[j + 1]] == means[order[i]]:
+            j += 1
+        for k in order[i:j + 1]:
+            out[k] = (i + j) / 2 + 1
+        i = j + 1
+    return out
+
+
+def score_table(g: dict[str, dict[str, list[Run]]], envs: list[str]) -> tuple[list[str], list[list[str]], list[dict]]:
+    """Table V–VIII style. Returns the Markdown header, rows, and CSV records."""
+    labels = sorted({lab for e in envs for lab in g[e]}, key=_label_order)
+    header = ["algorithm"] + envs + ["average rank"]
+    recs, rank_of = [], {}
+    for e in envs:
+        means = {lab: float(np.mean([r.final for r in g[e][lab]])) for lab in g[e]}
+        rank_of[e] = ranks(means)
+    rows = []
+    for lab in labels:
+        cells, rs = [lab], []
+        for e in envs:
+            if lab not in g[e]:
+                cells.append("-")
+                continue
+            f = np.array([r.final for r in g[e][lab]])
+            mean, std, rk = float(f.mean()), float(f.std()), rank_of[e][lab]
+            rs.append(rk)
+            cells.append(f"{mean:.1f} ± {std:.1f} ({rk:g})")
+            recs.append({"env": e, "algorithm": lab, "mean": round(mean, 3), "std": round(std, 3), "rank": rk, "seeds": len(f),
+                         "frames": g[e][lab][0].frames_budget, "finals": ";".join(f"{x:.3f}" for x in f)})
+        cells.append(f"{np.mean(rs):.2f}" if rs else "-")
+        rows.append(cells)
+    return header, rows, recs
+
+
+def antmaze_table(g, envs):
+    labels = sorted({lab for e in envs for lab in g[e]}, key=_label_order)
+    header = ["algorithm"] + [f"{e} Mean (Maximum, Median)" for e in envs]
+    rows, recs = [], []
+    for lab in labels:
+        cells = [lab]
+        for e in envs:
+            if lab not in g[e]:
+                cells.append("-")
+                continue
+            f = np.array([r.final for r in g[e][lab]])
+            cells.append(f"{f.mean():.2f} ({f.max():.2f}, {np.median(f):.2f})")
+            recs.append({"env": e, "algorithm": lab, "mean": round(float(f.mean()), 4), "max": round(float(f.max()), 4),
+                         "median": round(float(np.median(f)), 4), "seeds": len(f), "frames": g[e][lab][0].frames_budget})
+        rows.append(cells)
+    return header, rows, recs
+
+
+def timing_table(g):
+    """Table IX style seconds per 10,000 frames (mean ± std over seeds), with rates and phase shares."""
+    header = ["environment", "algorithm", "seeds", "s / 10k frames", "frames/s", "updates/s (train phase)"] + [f"{p} %" for p in PHASES]
+    rows, recs = [], []
+    for e in sorted(g):
+        for lab in sorted(g[e], key=_label_order):
+            per10k, fps, ups, shares = [], [], [], []
+            for r in g[e][lab]:
+                wall = _num(r.rows[-1].get("wall_s")) if r.rows else 0.0  # cumulative over the run, kept on resume
+                frames = int(r.rows[-1]["frames"]) if r.rows else 0
+                if wall <= 0 or frames <= 0:
+                    continue
+                per10k.append(wall / frames * 10000)
+                fps.append(frames / wall)
+                t_train = float(np.nansum(r.col("time_train")))
+                ups.append(float(np.nansum(r.col("updates"))) / t_train if t_train > 0 else math.nan)
+                tot = sum(float(np.nansum(r.col(f"time_{p}"))) for p in PHASES)
+                shares.append([100 * float(np.nansum(r.col(f"time_{p}"))) / tot if tot > 0 else math.nan for p in PHASES])
+            if not per10k:
+                continue
+            sh = np.nanmean(np.array(shares), axis=0)
+            rows.append([e, lab, str(len(per10k)), f"{np.mean(per10k):.1f} ± {np.std(per10k):.1f}", f"{np.mean(fps):.1f}",
+                         f"{np.nanmean(ups):.1f}"] + [f"{x:.1f}" for x in sh])
+            recs.append({"env": e, "algorithm": lab, "seeds": len(per10k), "s_per_10k_frames": round(float(np.mean(per10k)), 2),
+                         "s_per_10k_std": round(float(np.std(per10k)), 2), "frames_per_s": round(float(np.mean(fps)), 2),
+                         "updates_per_s_train": round(float(np.nanmean(ups)), 2),
+                         **{f"share_{p}": round(float(x), 2) for p, x in zip(PHASES, sh)}})
+    return header, rows, recs
+
+
+def memg_table(g, profile: str | None):
+    """Table XI style: the champion of every MEMG run on the test days, mean ± std over seeds per algorithm."""
+    from .memg_eval import _load_run, evaluate
+
+    header = ["algorithm", "seeds", "total cost (k$)", "carbon emission (t)"]
+    rows, recs = [], []
+    for lab in sorted(g.get(MEMG_ENV, {}), key=_label_order):
+        res = [evaluate(_load_run(str(r.path))[0], profile) for r in g[MEMG_ENV][lab]]
+        c, em = np.array([x.cost_k for x in res]), np.array([x.emission for x in res])
+        rows.append([lab, str(len(res)), f"{c.mean():.2f} ± {c.std():.2f}", f"{em.mean():.1f} ± {em.std():.1f}"])
+        recs.append({"algorithm": lab, "seeds": len(res), "cost_k_mean": round(float(c.mean()), 3), "cost_k_std": round(float(c.std()), 3),
+                     "emission_t_mean": round(float(em.mean()), 3), "emission_t_std": round(float(em.std()), 3)})
+    return header, rows, recs
+
+
+def _label_order(label: str):
+    base = label.split(" ")[0]
+    order = ["td3", "operl", "gerl", "erl_os", "serl_os_ef"]
+    return (order.index(base) if base in order else len(order), label)
+
+
+def markdown(header: list[str], rows: list[list[str]]) -> str:
+    out = "| " + " | ".join(header) + " |\n|" + "|".join("---" for _ in header) + "|\n"
+    return out + "".join("| " + " | ".join(r) + " |\n" for r in rows)
+
+
+def write_csv(path: Path, recs: list[dict]) -> None:
+    if not recs:
+        return
+    keys = list(dict.fromkeys(k for r in recs for k in r))
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, keys)
+        w.writeheader()
+        w.writerows(recs)
+
+
+# ------------------------------------------------------------------ plots
+def curve_on_grid(runs: list[Run], points: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every run's test-score curve, held (step) between test points, on one frames grid: mean and std."""
+    end = min(r.curve[-1][0] for r in runs)
+    start = max(r.curve[0][0] for r in runs)
+    grid = np.linspace(start, end, points) if end > start else np.array([end])
+    ys = []
+    for r in runs:
+        x, y = np.array([p[0] for p in r.curve]), np.array([p[1] for p in r.curve])
+        ys.append(y[np.clip(np.searchsorted(x, grid, side="right") - 1, 0, len(y) - 1)])
+    ys = np.array(ys)
+    return grid, ys.mean(axis=0), ys.std(axis=0)
+
+
+def plot_curves(env: str, labels: dict[str, list[Run]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for lab in sorted(labels, key=_label_order):
+        rs = [r for r in labels[lab] if r.curve]
+        if not rs:
+            continue
+        x, m, s = curve_on_grid(rs)
+        ax.plot(x, m, label=f"{lab} ({len(rs)} seeds)")
+        ax.fill_between(x, m - s, m + s, alpha=0.2)
+    ax.set_xlabel("frames")
+    ax.set_ylabel("test score (mean ± std over seeds)")
+    ax.set_title(env)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_diagnostics(env: str, label: str, run: Run, path: Path) -> None:
+    """Fig. 2 / Fig. 5 style and the other diagnostics, from one run's metrics.csv."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    gen = run.col("generation")
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+    ax = axes[0, 0]
+    ind = [[_num(x) for x in r.get("fitness_individuals", "").split(";")] if r.get("fitness_individuals") else [] for r in run.rows]
+    n = max((len(v) for v in ind), default=0)
+    for i in range(n):
+        ax.plot(gen, [v[i] if i < len(v) else math.nan for v in ind], lw=0.8, alpha=0.7)
+    ax.set_title(f"return of each of the {n} individuals (slot order)")
+    ax.set_xlabel("generation")
+    ax = axes[0, 1]
+    tot, acc = run.col("filter_total"), run.col("filter_accepted")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rej = np.where(tot > 0, 100 * (tot - acc) / tot, np.nan)
+    ax.plot(gen, rej, ".", ms=3, alpha=0.5, label="per generation")
+    k = 10
+    if len(rej) >= k:
+        ax.plot(gen[k - 1:], np.convolve(np.nan_to_num(rej), np.ones(k) / k, mode="valid"), label=f"mean of {k}")
+    ax.set_ylim(-5, 105)
+    ax.set_title("population trajectories rejected by the filter (%)")
+    ax.set_xlabel("generation")
+    ax.legend(fontsize=8)
+    ax = axes[1, 0]
+    names = ["opm", "go"]
+    for j, col in enumerate(("operator_sub1", "operator_sub2")):
+        ops = [r.get(col, "") for r in run.rows]
+        y = [names.index(o) + (j - 0.5) * 0.15 if o in names else math.nan for o in ops]
+        ax.plot(gen, y, "|" if j == 0 else "_", ms=6, label=f"subpopulation {j + 1}")
+        share = np.array([o == "go" for o in ops if o in names], dtype=float)
+        if len(share):
+            ax.text(0.02, 0.92 - 0.08 * j, f"sub{j + 1}: GO {100 * share.mean():.0f} % of generations", transform=ax.transAxes, fontsize=8)
+    ax.set_yticks([0, 1], ["OPM", "GO"])
+    ax.set_ylim(-0.6, 1.6)
+    ax.set_title("operator chosen by the PPO selector")
+    ax.set_xlabel("generation")
+    ax.legend(fontsize=8, loc="center right")
+    ax = axes[1, 1]
+    frames = run.col("frames")
+    ax.plot(frames, run.col("rl_fitness"), label="RL agent (episode return)", lw=0.9)
+    ax.plot(frames, run.col("fitness_best"), label="population best", lw=0.9)
+    ax.plot(frames, run.col("fitness_mean"), label="population mean", lw=0.9)
+    ax.plot(*zip(*run.curve), "k.-", label="test score (champion)", lw=0.9) if run.curve else None
+    ax.set_title("RL agent beside the population")
+    ax.set_xlabel("frames")
+    ax.legend(fontsize=8)
+    for a in axes.flat:
+        a.grid(alpha=0.3)
+    fig.suptitle(f"{label} on {env}, seed {run.seed}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _slug(s: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_=." else "_" for c in s)
+
+
+def write_report(out: Path, to: Path, memg_profile: str | None = None) -> list[str]:
+    """Write every table and plot; returns what it says about them (one line each)."""
+    runs, notes = collect(out)
+    to.mkdir(parents=True, exist_ok=True)
+    said = [f"serl-suite report: {len(runs)} finished runs from {out}"] + notes
+    if not runs:
+        return said
+    g = groups(runs)
+    mujoco = sorted(e for e in g if not e.startswith(ANTMAZE_PREFIX) and e != MEMG_ENV)
+    ant = sorted(e for e in g if e.startswith(ANTMAZE_PREFIX))
+    md = []
+    if mujoco:
+        h, rows, recs = score_table(g, mujoco)
+        (to / "scores.md").write_text(markdown(h, rows))
+        write_csv(to / "scores.csv", recs)
+        md.append("## Final test score, Mean ± Std (rank)\n\n" + markdown(h, rows))
+    if ant:
+        h, rows, recs = antmaze_table(g, ant)
+        (to / "antmaze.md").write_text(markdown(h, rows))
+        write_csv(to / "antmaze.csv", recs)
+        md.append("## Ant-Maze, final test score Mean (Maximum, Median)\n\n" + markdown(h, rows))
+    if MEMG_ENV in g:
+        h, rows, recs = memg_table(g, memg_profile)
+        (to / "memg.md").write_text(markdown(h, rows))
+        write_csv(to / "memg.csv", recs)
+        md.append("## Microgrid (Table XI style)\n\n" + markdown(h, rows))
+    h, rows, recs = timing_table(g)
+    (to / "timing.md").write_text(markdown(h, rows))
+    write_csv(to / "timing.csv", recs)
+    md.append("## Seconds per 10,000 frames and throughput by phase\n\n" + markdown(h, rows))
+    for e, labels in g.items():
+        if any(r.curve for rs in labels.values() for r in rs):
+            p = to / f"curves_{_slug(e)}.png"
+            plot_curves(e, labels, p)
+            md.append(f"![{e}]({p.name})\n")
+        for lab, rs in labels.items():
+            if rs[0].variant != "td3":
+                p = to / f"diag_{_slug(e)}_{_slug(lab)}.png"
+                plot_diagnostics(e, lab, rs[0], p)
+    (to / "report.md").write_text("\n".join(md))
+    said.append(f"serl-suite report: tables and plots in {to} (report.md lists them)")
+    return said
