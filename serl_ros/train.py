@@ -83,6 +83,15 @@ def progress_line(st, cfg, t0: float, frames0: int) -> str:
     return " | ".join(p for p in parts if p)
 
 
+def _check_device(name: str) -> None:
+    from .core.learner import resolve_device
+
+    try:
+        resolve_device(name)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.list_params:
@@ -106,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
                 cfg = cfg.replace(total_frames=overrides["total_frames"])
         else:
             cfg, _system = load_config(args.config or default_config_path(), overrides)
+            _check_device(cfg.device)
             run = RunDir(args.run_dir or default_run_dir(cfg))
             state = None
             run.create(cfg)

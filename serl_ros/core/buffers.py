@@ -38,6 +38,10 @@ class Batch:
     def __len__(self) -> int:
         return int(self.rew.shape[0])
 
+    def to(self, device) -> "Batch":
+        """The same batch on `device` (a GPU learner: buffers stay in host memory, batches travel)."""
+        return Batch(*(getattr(self, f).to(device, non_blocking=True) for f in _FIELDS))
+
     @staticmethod
     def cat(a: "Batch", b: "Batch") -> "Batch":
         """``a`` followed by ``b``."""

@@ -8,6 +8,8 @@ one generation loop, never a copy of it (see `VARIANTS`).
 
 from __future__ import annotations
 
+import re
+
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -58,6 +60,10 @@ def _prob(x: Any) -> bool:
     return 0.0 <= x <= 1.0
 
 
+def _device_ok(x: Any) -> bool:
+    return isinstance(x, str) and re.fullmatch(r"cpu|auto|cuda(:\d+)?", x) is not None
+
+
 def _sizes(x: Any) -> bool:
     return len(x) >= 1 and all(v > 0 for v in x)
 
@@ -73,6 +79,9 @@ class Config:
     total_frames: int = _p(1_000_000, "budget T in environment steps (all population, OPM and RL episodes count)", _pos, "> 0")
     max_episode_steps: int = _p(0, "episode step limit; 0 keeps the environment's own", _nonneg, ">= 0")
     torch_threads: int = _p(0, "torch intra-op threads; 0 = all cores", _nonneg, ">= 0")
+    device: str = _p("cpu", "torch device of the learner (TD3 updates and the gradient operator): cpu, cuda, cuda:N, "
+                     "or auto (cuda when torch sees a GPU); rollouts and the population stay on the CPU", _device_ok,
+                     "cpu, cuda, cuda:N or auto")
     # --- population (Table III)
     population_size: int = _p(10, "N, number of actors in the population", lambda v: v >= 2, ">= 2")
     elites: int = _p(2, "elite individuals passed unchanged (psi*N)", _nonneg, ">= 0 and < population_size")

@@ -19,6 +19,19 @@ from .rollout import JobResult, Shapes, result_from_state, result_to_state
 from .td3 import TD3, TD3Config, make_actor
 
 
+def resolve_device(name: str) -> torch.device:
+    """The `device` parameter as a torch device; a CUDA device that is not there is a clear error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(name)
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"parameter 'device' = {name!r}: this torch ({torch.__version__}) sees no CUDA GPU; use device=cpu or auto")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"parameter 'device' = {name!r}: only {torch.cuda.device_count()} CUDA device(s) here")
+    return dev
+
+
 @dataclass
 class TrainReport:
     updates: int
@@ -49,18 +62,20 @@ class LearnerCore:
                 batch_size=cfg.batch_size,
             ),
             seed=td3_seed,
+            device=resolve_device(cfg.device),
         )
+        self.device = self.td3.device
         self.rb_rl = ReplayBuffer(cfg.rb_rl_size, shapes.obs_dim, shapes.act_dim)
         self.rb_pop = ReplayBuffer(cfg.rb_pop_size, shapes.obs_dim, shapes.act_dim)
         self.learn_gen = torch.Generator().manual_seed(learn_seed)
         self.go_gen = torch.Generator().manual_seed(go_seed)
         self.frames_at_last_train = 0
         self.pending: dict[str, JobResult] = {}  # accepted population experience, added at the next training
-        self._go_actor = make_actor(shapes.obs_dim, shapes.act_dim, shapes.max_action, shapes.hidden, seed=0)
+        self._go_actor = make_actor(shapes.obs_dim, shapes.act_dim, shapes.max_action, shapes.hidden, seed=0).to(self.device)
 
     # ------------------------------------------------------------ experience
     def actor_params(self) -> np.ndarray:
-        return parameters_to_vector(self.td3.actor.parameters()).detach().numpy().astype(np.float32)
+        return parameters_to_vector(self.td3.actor.parameters()).detach().cpu().numpy().astype(np.float32)
 
     def add_rl(self, results: list[JobResult]) -> None:
         """The RL agent's own episodes → RB_rl."""
@@ -114,6 +129,8 @@ class LearnerCore:
                 b, _ = sample_mixed(self.rb_rl, self.rb_pop, cfg.batch_size, m, self.learn_gen)
             else:
                 b, _ = sample_union(self.rb_rl, self.rb_pop, cfg.batch_size, self.learn_gen)
+            if self.device.type != "cpu":
+                b = b.to(self.device)
             loss = self.td3.update(b.obs, b.act, b.rew, b.next_obs, b.done)["critic_loss"]
         return float(loss)
 
@@ -127,16 +144,16 @@ class LearnerCore:
         """GO on one individual's flat parameters with the current critic; states from RB_pop ∪ RB_rl."""
         cfg = self.cfg
         with torch.no_grad():
-            vector_to_parameters(torch.as_tensor(params, dtype=torch.float32), self._go_actor.parameters())
+            vector_to_parameters(torch.as_tensor(params, dtype=torch.float32, device=self.device), self._go_actor.parameters())
         gradient_optimize(
             self._go_actor,
             self.td3.critic,
-            lambda n: sample_union(self.rb_rl, self.rb_pop, n, self.go_gen)[0].obs,
+            lambda n: sample_union(self.rb_rl, self.rb_pop, n, self.go_gen)[0].obs.to(self.device),
             cfg.go_steps,
             cfg.go_lr,
             cfg.go_batch,
         )
-        return parameters_to_vector(self._go_actor.parameters()).detach().numpy().astype(np.float32)
+        return parameters_to_vector(self._go_actor.parameters()).detach().cpu().numpy().astype(np.float32)
 
     def gradient_optimize_many(self, requests: list[tuple[int, np.ndarray]]) -> list[np.ndarray]:
         return [self.gradient_optimize(p) for _, p in requests]

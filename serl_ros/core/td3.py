@@ -141,19 +141,22 @@ class TD3:
     with that seed would get); the critic and the generator use seeds derived from ``seed``.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, max_action: float, cfg: TD3Config | None = None, seed: int = 0):
+    def __init__(self, obs_dim: int, act_dim: int, max_action: float, cfg: TD3Config | None = None, seed: int = 0,
+                 device: str | torch.device = "cpu"):
         self.cfg = cfg = cfg if cfg is not None else TD3Config()
         if cfg.policy_delay < 1:
             raise ValueError(f"policy_delay must be >= 1, got {cfg.policy_delay}")
         self.obs_dim, self.act_dim, self.max_action = int(obs_dim), int(act_dim), float(max_action)
         self.seed = int(seed)
-        self.actor = make_actor(obs_dim, act_dim, max_action, cfg.hidden, seed=self.seed)
-        self.critic = make_critic(obs_dim, act_dim, cfg.hidden, seed=derive_seed(self.seed, 1))
+        self.device = torch.device(device)
+        # built (and seeded) on the CPU, then moved: the same initial weights on every device
+        self.actor = make_actor(obs_dim, act_dim, max_action, cfg.hidden, seed=self.seed).to(self.device)
+        self.critic = make_critic(obs_dim, act_dim, cfg.hidden, seed=derive_seed(self.seed, 1)).to(self.device)
         self.actor_target = _frozen_copy(self.actor)
         self.critic_target = _frozen_copy(self.critic)
         self.actor_opt = _adam(self.actor.parameters(), cfg.actor_lr)
         self.critic_opt = _adam(self.critic.parameters(), cfg.critic_lr)
-        self.generator = torch.Generator().manual_seed(derive_seed(self.seed, 2))
+        self.generator = torch.Generator(device=self.device).manual_seed(derive_seed(self.seed, 2))
         self.total_updates = 0
 
         self._actor_params = list(self.actor.parameters())
@@ -163,7 +166,7 @@ class TD3:
         self._tgt = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
         self._noise_std = cfg.policy_noise * self.max_action
         self._noise_clip = cfg.noise_clip * self.max_action
-        self._nan = torch.tensor(float("nan"))
+        self._nan = torch.tensor(float("nan"), device=self.device)
 
     # ------------------------------------------------------------------ update
     def update(self, obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor, next_obs: torch.Tensor,
@@ -178,7 +181,7 @@ class TD3:
         if rew.ndim != 1 or done.shape != rew.shape:  # a (B, 1) reward would broadcast y to (B, B)
             raise ValueError(f"rew and done must have shape (B,), got {tuple(rew.shape)} and {tuple(done.shape)}")
         with torch.no_grad():
-            noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype)
+            noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype, device=act.device)
             if self._noise_std != 1.0:
                 noise.mul_(self._noise_std)
             noise.clamp_(-self._noise_clip, self._noise_clip)
@@ -209,9 +212,9 @@ class TD3:
     @torch.no_grad()
     def act(self, obs: np.ndarray | torch.Tensor) -> np.ndarray:
         """Deterministic action(s) mu(s) as numpy (noise-free; callers add exploration noise)."""
-        o = torch.as_tensor(obs, dtype=torch.float32)
+        o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
         a = self.actor(o.unsqueeze(0) if o.ndim == 1 else o)
-        return (a[0] if o.ndim == 1 else a).numpy()
+        return (a[0] if o.ndim == 1 else a).cpu().numpy()
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict:
@@ -240,4 +243,8 @@ class TD3:
         self.actor_opt.load_state_dict(d["actor_opt"])
         self.critic_opt.load_state_dict(d["critic_opt"])
         self.total_updates = int(d["total_updates"])
-        self.generator.set_state(d["generator"])
+        try:
+            self.generator.set_state(d["generator"].cpu())
+        except RuntimeError:
+            raise ValueError(f"TD3 state: the noise generator was saved on another kind of device than {self.device}; "
+                             "resume with the run's own `device`") from None

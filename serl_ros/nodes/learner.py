@@ -30,7 +30,11 @@ class LearnerNode(SerlNode):
         self.mode = str(self.extra["sync_mode"])
         apply_torch_threads(self.cfg)
         self.shapes = shapes_for(self.cfg)
-        self.core = make_learner(self.cfg, self.shapes)
+        try:
+            self.core = make_learner(self.cfg, self.shapes)
+        except ValueError as e:  # device=cuda without a GPU
+            self.get_logger().fatal(str(e))
+            raise SystemExit(2)
         if self.extra["resume"]:
             state = torch.load(self.extra["resume"], weights_only=True)
             self.core.load_state_dict(state["trainer"]["learner"])

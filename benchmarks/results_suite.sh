@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# The runs behind docs/results.md, as run on this machine (2 cores, runs two at a time, one torch thread
+# each). Resumable: give the same command again after an interruption. Usage:
+#   benchmarks/results_suite.sh OUT_DIR [main|ablation|antmaze|timing|all]
+# then `serl-suite report OUT_DIR/<part>` for the tables and plots.
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+out="${1:?usage: $0 OUT_DIR [main|ablation|antmaze|timing|all]}"; part="${2:-all}"
+suite=(python -m serl_ros.suite run)
+short=(--set learning_starts=2000 --set test_every=2000)
+cd "$repo"
+if [[ $part == main || $part == all ]]; then
+  "${suite[@]}" "$out/main" --envs Hopper-v5 HalfCheetah-v5 --variants td3 erl_os serl_os_ef --seeds 0 1 2 \
+    --frames 20000 "${short[@]}" --jobs 2 --every 60
+fi
+if [[ $part == ablation || $part == all ]]; then
+  # the paper's ablations (Tables VI, VII): k = 0.1, 0.3 and beta = 0.5, 0.75, each with the other at its
+  # default (k = 0.2, beta = 0.25: those runs are main's serl_os_ef on Hopper-v5)
+  "${suite[@]}" "$out/ablation" --envs Hopper-v5 --variants serl_os_ef --grid k=0.1,0.3 --grid beta=0.5,0.75 \
+    --seeds 0 1 2 --frames 20000 "${short[@]}" --jobs 2 --every 60
+fi
+if [[ $part == antmaze || $part == all ]]; then
+  "${suite[@]}" "$out/antmaze" --envs AntMaze_UMaze-v5 --variants td3 serl_os_ef --seeds 0 1 \
+    --frames 10000 --set learning_starts=2000 --set test_every=2500 --jobs 2 --every 60
+fi
+if [[ $part == timing || $part == all ]]; then
+  # Table IX analogue: every variant on every paper environment, 4,000 frames of which 3,000 train
+  "${suite[@]}" "$out/timing" --envs Hopper-v5 HalfCheetah-v5 Walker2d-v5 Ant-v5 AntMaze_UMaze-v5 AntMaze_Medium-v5 \
+    AntMaze_Large-v5 --variants td3 operl gerl erl_os serl_os_ef --seeds 0 --frames 4000 \
+    --set learning_starts=1000 --set test_every=4000 --set test_episodes=1 --jobs 2 --every 120
+fi
