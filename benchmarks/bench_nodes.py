@@ -23,6 +23,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from serl_ros.core.loop import PHASES  # noqa: E402
+
 
 def metrics(run_dir: Path) -> list[dict]:
     with open(run_dir / "metrics.csv", newline="") as f:
@@ -34,7 +36,8 @@ def summarize(name: str, run_dir: Path, wall: float) -> dict:
     frames = int(rs[-1]["frames"])
     updates = sum(int(r["updates"]) for r in rs)
     return {"name": name, "wall": wall, "frames": frames, "gens": len(rs), "updates": updates,
-            "test": rs[-1]["test_score"], "rows": rs, "gen_wall": float(rs[-1]["wall_s"])}
+            "test": rs[-1]["test_score"], "rows": rs, "gen_wall": float(rs[-1]["wall_s"]),
+            "phases": {p: sum(float(r[f"time_{p}"]) for r in rs) for p in PHASES}}
 
 
 def codec_cost() -> tuple[float, float]:
@@ -107,6 +110,11 @@ def main() -> None:
         print(f"{r['name']:10s} {r['wall']:8.1f} {ratio:9.2f} {r['frames']:7d} {r['frames'] / r['wall']:9.1f} "
               f"{r['updates']:8d} {r['updates'] / r['wall']:7.1f} {r['gens']:5d} {per_gen:9.3f} {r['gen_wall']:7.1f} "
               f"{r['gen_wall'] / base['gen_wall'] if base else float('nan'):5.2f} {r['test']:>8s}")
+    print(f"\nseconds by phase (as the evolution node or serl-train times them; train = RL episode + TD3 updates, "
+          f"with the learner's reply)\n{'setup':10s} " + " ".join(f"{p:>8s}" for p in PHASES) + f" {'upd/s in train':>15s}")
+    for r in results:
+        ups = r["updates"] / r["phases"]["train"] if r["phases"]["train"] > 0 else float("nan")
+        print(f"{r['name']:10s} " + " ".join(f"{r['phases'][p]:8.1f}" for p in PHASES) + f" {ups:15.1f}")
     t_job, t_roll = codec_cost()
     print(f"\ncodec: encode+decode of one Hopper job (70k params) {1e3 * t_job:.2f} ms; "
           f"of one 1,000-step rollout {1e3 * t_roll:.2f} ms")

@@ -69,6 +69,9 @@ class SerlNode(Node):
         self.state = "starting"
         self.counters: dict[str, Any] = {}
         self.lock = threading.RLock()
+        # notified after every message a subscribe() callback handled: waits block on it instead of polling
+        # (a waiter that wakes every 2 ms steals the cores from the learner's torch threads)
+        self.changed = threading.Condition()
         self._pubs: list[tuple[str, Any, list[str]]] = []  # (schema, publisher, subscriber roles it must reach)
         self._subs: list[tuple[str, Any, list[str]]] = []  # (schema, subscription, publisher roles it must hear)
         self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", self.schemas["diagnostics"].qos_profile())
@@ -118,10 +121,16 @@ class SerlNode(Node):
                     callback(decode_json(s, msg))
             except CodecError as e:
                 self.drop(name, e)
+            self.notify()
 
         sub = self.create_subscription(s.ros_type(), s.full_name(self.ns), on_msg, s.qos_profile(), callback_group=group)
         self._subs.append((name, sub, [r for r in s.publishers if r != "any" and r != self.ROLE]))
         return sub
+
+    def notify(self) -> None:
+        """Wake everything waiting in `wait_until(..., cond=self.changed)`: something it may wait for arrived."""
+        with self.changed:
+            self.changed.notify_all()
 
     def drop(self, topic: str, err: CodecError) -> None:
         self.get_logger().warning(self.drops.record(self.topic(topic) if topic in self.schemas else topic, err))
@@ -236,13 +245,25 @@ def _spin_quietly(executor, node) -> None:
 
 
 def wait_until(predicate: Callable[[], bool], timeout: float | None, stop: Callable[[], bool] = lambda: False,
-               poll: float = 0.002) -> bool:
-    """Poll `predicate` (set by subscription callbacks) until it holds, the timeout passes or `stop()`."""
+               cond: threading.Condition | None = None, poll: float = 0.002) -> bool:
+    """Wait until `predicate` (made true by subscription callbacks) holds, the timeout passes or `stop()`.
+
+    With `cond` (a node's `changed`), sleep until a callback notifies it (checked at least every 0.25 s, for
+    `stop` and the timeout); the predicate is evaluated while holding it, so no notification is missed.
+    Without, poll every `poll` seconds."""
     deadline = None if timeout is None else time.monotonic() + timeout
-    while not predicate():
-        if stop() or (deadline is not None and time.monotonic() > deadline):
-            return False
-        time.sleep(poll)
+    if cond is None:
+        while not predicate():
+            if stop() or (deadline is not None and time.monotonic() > deadline):
+                return False
+            time.sleep(poll)
+        return True
+    with cond:
+        while not predicate():
+            now = time.monotonic()
+            if stop() or (deadline is not None and now > deadline):
+                return False
+            cond.wait(0.25 if deadline is None else max(0.0, min(0.25, deadline - now)))
     return True
 
 

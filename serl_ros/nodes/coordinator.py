@@ -247,7 +247,7 @@ class Coordinator(SerlNode):
         d = self.run.path / ".checkpoint_parts" / f"gen-{g:06d}"
         pending = [k for k in (self.reports.get(g, {}).get("pending_kept") or "").split(";") if k]
         self.send_control({"command": "checkpoint", "generation": g, "checkpoint_dir": str(d), "expect_kept": pending})
-        if not wait_until(lambda: all((n, g) in self.acks for n in STATEFUL), 120.0):
+        if not wait_until(lambda: all((n, g) in self.acks for n in STATEFUL), 120.0, cond=self.changed):
             self.get_logger().error(f"checkpoint of generation {g}: no answer from {[n for n in STATEFUL if (n, g) not in self.acks]}")
             return False
         bad = [self.acks[(n, g)] for n in STATEFUL if not self.acks[(n, g)]["ok"]]
@@ -300,7 +300,7 @@ class Coordinator(SerlNode):
             self.send_control({"command": "run_generation", "generation": g, "checkpoint_dir": ""})
             started = asked = time.monotonic()
             limit = float(self.extra["generation_timeout"])
-            while not wait_until(lambda: g in self.reports, 1.0):
+            while not wait_until(lambda: g in self.reports, 1.0, cond=self.changed):
                 if time.monotonic() - asked > COMMAND_RETRY:  # the command or the report may be lost: ask again
                     asked = time.monotonic()                   # (evolution runs a generation once, resends its report)
                     self.send_control({"command": "run_generation", "generation": g, "checkpoint_dir": ""})

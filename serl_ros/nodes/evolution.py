@@ -72,10 +72,12 @@ class RemoteExecutor:
             self.wanted |= {j.job_id for j in jobs}
         todo = list(jobs)
         assigned: dict[str, tuple[str, object, float]] = {}  # job_id → (worker, job, when sent)
-        while True:
+        def done() -> bool:
             with node.lock:
-                done = all(j.job_id in self.results for j in jobs)
-            if done or node.stopping.is_set():
+                return all(j.job_id in self.results for j in jobs)
+
+        while True:
+            if done() or node.stopping.is_set():
                 break
             alive = set(self.alive())
             now = time.monotonic()
@@ -104,7 +106,8 @@ class RemoteExecutor:
                 assigned[job.job_id] = (w, job, time.monotonic())
                 load[w] += 1
                 self._publish(job, w)
-            time.sleep(0.001)
+            # until a result arrives (a callback notifies), or 0.1 s for the worker checks above
+            wait_until(done, 0.1, node.stopping.is_set, node.changed)
         with node.lock:
             out = [self.results.pop(j.job_id) for j in jobs if j.job_id in self.results]
             self.wanted -= {j.job_id for j in jobs}
@@ -152,7 +155,7 @@ class RemoteLearner:
             self.go_results[h["request_id"]] = np.array(seg["params"].reshape(-1))
 
     def _wait(self, pred) -> None:
-        if not wait_until(pred, None, self.node.stopping.is_set):
+        if not wait_until(pred, None, self.node.stopping.is_set, self.node.changed):
             raise RuntimeError("stopped while waiting for the learner")
 
     def actor_params(self) -> np.ndarray:
@@ -213,7 +216,7 @@ class RemoteFilter:
 
     def decide(self, generation: int, phase: str, results: list, best: float) -> np.ndarray:
         ids = [r.job_id for r in results]
-        if not wait_until(lambda: all(i in self.decisions for i in ids), None, self.node.stopping.is_set):
+        if not wait_until(lambda: all(i in self.decisions for i in ids), None, self.node.stopping.is_set, self.node.changed):
             raise RuntimeError("stopped while waiting for the experience filter")
         with self.node.lock:
             return np.array([self.decisions.pop(i) for i in ids], dtype=bool)

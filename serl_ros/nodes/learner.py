@@ -96,7 +96,7 @@ class LearnerNode(SerlNode):
             with self.lock:
                 return all(j in self.rl_results for j in expect_rl) and not self.core.missing(expect_kept)
 
-        while not wait_until(ready, 10.0, self._stop.is_set):
+        while not wait_until(ready, 10.0, self._stop.is_set, self.changed):
             if self._stop.is_set():
                 return False
             with self.lock:
