@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # The runs behind docs/results.md, as run on this machine (2 cores, runs two at a time, one torch thread
 # each). Resumable: give the same command again after an interruption. Usage:
-#   benchmarks/results_suite.sh OUT_DIR [main|ablation|antmaze|timing|all]
+#   benchmarks/results_suite.sh OUT_DIR [main|ablation|antmaze|timing|memg|all]
 # then `serl-suite report OUT_DIR/<part>` for the tables and plots.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-out="${1:?usage: $0 OUT_DIR [main|ablation|antmaze|timing|all]}"; part="${2:-all}"
+out="${1:?usage: $0 OUT_DIR [main|ablation|antmaze|timing|memg|all]}"; part="${2:-all}"
 suite=(python -m serl_ros.suite run)
 short=(--set learning_starts=2000 --set test_every=2000)
 cd "$repo"
@@ -24,8 +24,16 @@ if [[ $part == antmaze || $part == all ]]; then
     --frames 10000 --set learning_starts=2000 --set test_every=2500 --jobs 2 --every 60
 fi
 if [[ $part == timing || $part == all ]]; then
-  # Table IX analogue: every variant on every paper environment, 4,000 frames of which 3,000 train
-  "${suite[@]}" "$out/timing" --envs Hopper-v5 HalfCheetah-v5 Walker2d-v5 Ant-v5 AntMaze_UMaze-v5 AntMaze_Medium-v5 \
-    AntMaze_Large-v5 --variants td3 operl gerl erl_os serl_os_ef --seeds 0 --frames 4000 \
+  # Table IX analogue: every variant on the four MuJoCo environments and one Ant-Maze (the other two mazes
+  # are the same robot), a 4,000-frame budget learning from 1,000 (a generation of a population variant on
+  # HalfCheetah or Ant is 10,000+ frames, so those runs do one generation and overshoot the budget)
+  "${suite[@]}" "$out/timing" --envs Hopper-v5 HalfCheetah-v5 Walker2d-v5 Ant-v5 AntMaze_UMaze-v5 \
+    --variants td3 operl gerl erl_os serl_os_ef --seeds 0 --frames 4000 \
     --set learning_starts=1000 --set test_every=4000 --set test_episodes=1 --jobs 2 --every 120
+fi
+if [[ $part == memg || $part == all ]]; then
+  # Table XI: the microgrid at 24,000 frames (1,000 training days), profile from $SERL_ROS_MEMG_CSV
+  export SERL_ROS_MEMG_CSV="${SERL_ROS_MEMG_CSV:-$repo/../shared/data/memg/concate_year.csv}"
+  "${suite[@]}" "$out/memg" --config config/memg.yaml --envs serl_ros/MEMG-v0 --variants td3 serl_os_ef \
+    --seeds 0 1 2 --frames 24000 --jobs 2 --every 120
 fi

@@ -285,19 +285,19 @@ def plot_diagnostics(env: str, label: str, run: Run, path: Path) -> None:
     ax.set_xlabel("generation")
     ax.legend(fontsize=8)
     ax = axes[1, 0]
-    names = ["opm", "go"]
+    k = max(1, min(10, len(gen) // 5))
     for j, col in enumerate(("operator_sub1", "operator_sub2")):
         ops = [r.get(col, "") for r in run.rows]
-        y = [names.index(o) + (j - 0.5) * 0.15 if o in names else math.nan for o in ops]
-        ax.plot(gen, y, "|" if j == 0 else "_", ms=6, label=f"subpopulation {j + 1}")
-        share = np.array([o == "go" for o in ops if o in names], dtype=float)
-        if len(share):
-            ax.text(0.02, 0.92 - 0.08 * j, f"sub{j + 1}: GO {100 * share.mean():.0f} % of generations", transform=ax.transAxes, fontsize=8)
-    ax.set_yticks([0, 1], ["OPM", "GO"])
-    ax.set_ylim(-0.6, 1.6)
-    ax.set_title("operator chosen by the PPO selector")
+        go = np.array([1.0 if o == "go" else 0.0 if o == "opm" else np.nan for o in ops])
+        if np.isfinite(go).any():
+            ax.plot(gen, go * 1.08 - 0.04 + 0.02 * j, "|", ms=5, alpha=0.5, color=f"C{j}")  # each choice
+            roll = np.convolve(np.nan_to_num(go), np.ones(k) / k, mode="valid")
+            ax.plot(gen[k - 1:], roll, color=f"C{j}", label=f"subpopulation {j + 1}: GO in {100 * np.nanmean(go):.0f} % of generations")
+    ax.set_ylim(-0.1, 1.1)
+    ax.set_ylabel(f"share of GO (mean of {k} generations)")
+    ax.set_title("PPO selector: operator per subpopulation (ticks: choices)")
     ax.set_xlabel("generation")
-    ax.legend(fontsize=8, loc="center right")
+    ax.legend(fontsize=8)
     ax = axes[1, 1]
     frames = run.col("frames")
     ax.plot(frames, run.col("rl_fitness"), label="RL agent (episode return)", lw=0.9)
@@ -341,10 +341,18 @@ def write_report(out: Path, to: Path, memg_profile: str | None = None) -> list[s
         write_csv(to / "antmaze.csv", recs)
         md.append("## Ant-Maze, final test score Mean (Maximum, Median)\n\n" + markdown(h, rows))
     if MEMG_ENV in g:
-        h, rows, recs = memg_table(g, memg_profile)
-        (to / "memg.md").write_text(markdown(h, rows))
-        write_csv(to / "memg.csv", recs)
-        md.append("## Microgrid (Table XI style)\n\n" + markdown(h, rows))
+        import os
+
+        from .core.memg import PROFILE_ENV_VAR
+
+        used = memg_profile or os.environ.get(PROFILE_ENV_VAR, "").strip() or "synthetic"
+        h, rows, recs = memg_table(g, used)
+        note = f"Test days of the profile `{used}`" + (" (the synthetic year: set $SERL_ROS_MEMG_CSV or --memg-profile "
+                                                         "for the shared data)" if used == "synthetic" else "") + ".\n\n"
+        (to / "memg.md").write_text(note + markdown(h, rows))
+        write_csv(to / "memg.csv", [{**r, "profile": used} for r in recs])
+        md.append("## Microgrid (Table XI style)\n\n" + note + markdown(h, rows))
+        said.append(f"serl-suite report: Table XI on {used}")
     h, rows, recs = timing_table(g)
     (to / "timing.md").write_text(markdown(h, rows))
     write_csv(to / "timing.csv", recs)

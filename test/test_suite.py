@@ -153,3 +153,22 @@ def test_runs_in_parallel_skip_what_is_done_and_resume_what_stopped(tmp_path):
     rows = list(csv.DictReader(open(d / "metrics.csv")))
     assert rows[:2] == first and len(rows) > 2 and int(rows[-1]["frames"]) >= 600
     assert "resumed" in Path(json.loads((d / STATE_FILE).read_text())["log"]).read_text()
+
+
+def test_memg_runs_give_a_table_xi(tmp_path, monkeypatch):
+    """A tiny MEMG suite (synthetic profile): the report's Table XI row is the evaluation of the run's champion."""
+    from serl_ros.memg_eval import _load_run, evaluate
+
+    monkeypatch.delenv("SERL_ROS_MEMG_CSV", raising=False)
+    out = tmp_path / "m"
+    specs = plan(["serl_ros/MEMG-v0"], ["td3"], [0], 240, ["learning_starts=48", "hidden_sizes=[16, 16]", "batch_size=16",
+                                                          "test_every=240", "test_episodes=1"], [])
+    assert execute(specs, out, jobs=1, say=lambda _: None) == 0
+    said = write_report(out, out / "report", "synthetic")
+    assert any("Table XI on synthetic" in x for x in said)
+    expected = evaluate(_load_run(str(specs[0].path(out)))[0], "synthetic")
+    rows = list(csv.DictReader(open(out / "report" / "memg.csv")))
+    assert len(rows) == 1 and rows[0]["algorithm"] == "td3" and rows[0]["profile"] == "synthetic"
+    assert float(rows[0]["cost_k_mean"]) == round(expected.cost_k, 3)
+    assert float(rows[0]["emission_t_mean"]) == round(expected.emission, 3)
+    assert "synthetic year" in (out / "report" / "memg.md").read_text()
