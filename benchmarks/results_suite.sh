@@ -18,6 +18,14 @@ if [[ $part == ablation || $part == all ]]; then
   # default (k = 0.2, beta = 0.25: those runs are main's serl_os_ef on Hopper-v5)
   "${suite[@]}" "$out/ablation" --envs Hopper-v5 --variants serl_os_ef --grid k=0.1,0.3 --grid beta=0.5,0.75 \
     --seeds 0 1 2 --frames 20000 "${short[@]}" --jobs 2 --every 60
+  # the rows at the defaults, and ERL-OS, for the ablation tables: main's Hopper runs (their text files)
+  for v in serl_os_ef erl_os; do
+    for d in "$out"/main/runs/Hopper-v5/$v/seed*/; do
+      [[ -f $d/suite.json ]] || continue
+      dst="$out/ablation/runs/Hopper-v5/$v/$(basename "$d")"; mkdir -p "$dst"
+      cp "$d"/suite.json "$d"/config.yaml "$d"/metrics.csv "$dst"/
+    done
+  done
 fi
 if [[ $part == antmaze || $part == all ]]; then
   "${suite[@]}" "$out/antmaze" --envs AntMaze_UMaze-v5 --variants td3 serl_os_ef --seeds 0 1 \

@@ -140,7 +140,7 @@ def execute(specs: list[Spec], out: Path, jobs: int, every: float = 30.0, config
             say=print) -> int:
     """Run what is not finished yet, `jobs` at a time. Returns the number of runs that failed."""
     out.mkdir(parents=True, exist_ok=True)
-    todo = [s for s in specs if run_state(s.path(out)).get("status") != "done"]
+    todo = [s for s in specs if not _finished(s, out)]
     total_frames = sum(s.frames for s in specs)
     done_frames = base = sum(s.frames for s in specs if s not in todo)
     say(f"serl-suite: {len(specs)} runs, {len(specs) - len(todo)} already done, {len(todo)} to run, {jobs} at a time -> {out}")
@@ -198,6 +198,12 @@ def execute(specs: list[Spec], out: Path, jobs: int, every: float = 30.0, config
     return len(failed) + (1 if stop["asked"] else 0)
 
 
+def _finished(s: Spec, out: Path) -> bool:
+    """Done at this budget (a run done at a smaller --frames is continued to the new one)."""
+    st = run_state(s.path(out))
+    return st.get("status") == "done" and int(st.get("frames", 0)) >= s.frames
+
+
 def _name(s: Spec) -> str:
     return f"{s.env} {s.label} seed {s.seed}"
 
@@ -206,7 +212,7 @@ def _start(s: Spec, out: Path, threads: int | None, config: str | None) -> Runni
     path = s.path(out)
     resume = (path / "checkpoint.pt").is_file() and (path / "metrics.csv").is_file()
     if resume:
-        args = ["--resume", str(path)]
+        args = ["--resume", str(path), "--set", f"total_frames={s.frames}"]  # the same, or a larger budget
     else:
         if path.exists():  # started but never checkpointed: start again
             for f in sorted(path.rglob("*"), reverse=True):

@@ -140,6 +140,17 @@ def test_runs_in_parallel_skip_what_is_done_and_resume_what_stopped(tmp_path):
     assert "2 already done, 0 to run" in lines[0]
     assert all((s.path(out) / "metrics.csv").stat().st_mtime_ns == stamp[s] for s in specs)
 
+    # a larger --frames continues the finished runs from their checkpoints to the new budget
+    before = {s: list(csv.DictReader(open(s.path(out) / "metrics.csv"))) for s in specs}
+    bigger = plan(["Hopper-v5"], ["td3", "serl_os_ef"], [0], 900, TINY_SETS, [])
+    lines.clear()
+    assert execute(bigger, out, jobs=2, say=lines.append) == 0
+    assert "0 already done, 2 to run" in lines[0]
+    for s, b in zip(specs, bigger):
+        rows = list(csv.DictReader(open(b.path(out) / "metrics.csv")))
+        assert rows[:len(before[s])] == before[s] and int(rows[-1]["frames"]) >= 900
+        assert json.loads((b.path(out) / STATE_FILE).read_text())["frames"] == 900
+
     # a stopped run: serl-train made 2 generations (and a checkpoint), then the suite is asked again
     from serl_ros.train import main as train_main
 
