@@ -12,6 +12,9 @@ cd "$repo"
 if [[ $part == main || $part == all ]]; then
   "${suite[@]}" "$out/main" --envs Hopper-v5 HalfCheetah-v5 --variants td3 erl_os serl_os_ef --seeds 0 1 2 \
     --frames 20000 "${short[@]}" --jobs 2 --every 60
+  # HalfCheetah's population generations are 17,000-27,000 frames: continue those runs to 60,000
+  "${suite[@]}" "$out/main" --envs HalfCheetah-v5 --variants td3 erl_os serl_os_ef --seeds 0 1 2 \
+    --frames 60000 "${short[@]}" --jobs 2 --every 60
 fi
 if [[ $part == ablation || $part == all ]]; then
   # the paper's ablations (Tables VI, VII): k = 0.1, 0.3 and beta = 0.5, 0.75, each with the other at its

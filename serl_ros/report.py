@@ -173,7 +173,8 @@ def timing_table(g):
             if not per10k:
                 continue
             sh = np.nanmean(np.array(shares), axis=0)
-            rows.append([e, lab, str(len(per10k)), f"{np.mean(per10k):.1f} ± {np.std(per10k):.1f}", f"{np.mean(fps):.1f}",
+            spread = f" ± {np.std(per10k):.1f}" if len(per10k) > 1 else ""
+            rows.append([e, lab, str(len(per10k)), f"{np.mean(per10k):.1f}{spread}", f"{np.mean(fps):.1f}",
                          f"{np.nanmean(ups):.1f}"] + [f"{x:.1f}" for x in sh])
             recs.append({"env": e, "algorithm": lab, "seeds": len(per10k), "s_per_10k_frames": round(float(np.mean(per10k)), 2),
                          "s_per_10k_std": round(float(np.std(per10k)), 2), "frames_per_s": round(float(np.mean(fps)), 2),

@@ -58,8 +58,9 @@ from serl_ros.core.loop import TIMING_COLUMNS, shapes_for  # noqa: E402
 REPO = Path(__file__).resolve().parent.parent
 RUN_SYSTEM = REPO / "test" / "run_system.sh"
 
-# The tiny config with a budget that keeps the node system busy for ~10 s after start-up (~15 generations).
-PARAMS = params_text(total_frames=3000)
+# The tiny config with a budget that keeps the node system busy for ~20 s after start-up (~30 generations):
+# the injections (some wait for the drop to be logged) must all land before the run ends.
+PARAMS = params_text(total_frames=6000)  # long enough that every injection lands before the end
 
 WORKER = "rollout_worker_1"
 NODES = ("coordinator", "evolution", "experience_filter", "learner", WORKER)
@@ -504,10 +505,10 @@ def bad_run(tmp_path_factory):
 
         res["timeline"]["counted"] = inj.spin_until(lambda: all_counted() or proc.poll() is not None, 10.0)
         res["timeline"]["counted_at_generation"] = inj.status.get("generation")
-        inj.spin_until(lambda: proc.poll() is not None, 60.0)
+        inj.spin_until(lambda: proc.poll() is not None, 120.0)
         inj.spin_until(lambda: inj.done_at is not None, 1.0)
         if proc.poll() is None:
-            pytest.fail(f"the run did not finish within 60 s of the injection (status {inj.status}):\n{tail()}")
+            pytest.fail(f"the run did not finish within 120 s of the injection (status {inj.status}):\n{tail()}")
         res["rc"] = proc.returncode
         res["output"] = tail()
         res["logs"] = {n: (Path(f"{run_dir}.logs") / f"{n}.log").read_text(errors="replace") for n in NODES}

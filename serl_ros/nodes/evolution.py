@@ -31,10 +31,11 @@ from .common import SerlNode, result_from_message, run_node, wait_until
 class RemoteExecutor:
     """Runs jobs on the rollout workers that are alive (heard on /diagnostics within `worker_timeout`)."""
 
-    def __init__(self, node: "EvolutionNode", worker_timeout: float, job_retry: float = 0.0, in_flight: int = 2):
+    def __init__(self, node: "EvolutionNode", worker_timeout: float, job_retry: float = 0.0, in_flight: int = 4):
         self.node, self.timeout, self.retry, self.in_flight = node, worker_timeout, job_retry, in_flight
         self.workers: dict[str, float] = {}  # name → last heartbeat that said its discovery is complete (monotonic)
         self.resent = 0
+        self.arrivals = 0  # results taken in so far: the run loop wakes on each, to hand out the next job
         self.results: dict[str, object] = {}
         self.wanted: set[str] = set()
         self.completed: set[str] = set()
@@ -56,6 +57,7 @@ class RemoteExecutor:
             jid = h["job_id"]
             if jid in self.wanted and jid not in self.results:
                 self.results[jid] = result_from_message(h, seg)
+                self.arrivals += 1
             elif jid in self.results or jid in self.completed:
                 self.duplicates += 1  # a reassigned job's late first result: ignored
             else:
@@ -106,8 +108,9 @@ class RemoteExecutor:
                 assigned[job.job_id] = (w, job, time.monotonic())
                 load[w] += 1
                 self._publish(job, w)
-            # until a result arrives (a callback notifies), or 0.1 s for the worker checks above
-            wait_until(done, 0.1, node.stopping.is_set, node.changed)
+            # until the next result arrives (a callback notifies), or 0.1 s for the worker checks above
+            seen = self.arrivals
+            wait_until(lambda: self.arrivals != seen or done(), 0.1, node.stopping.is_set, node.changed)
         with node.lock:
             out = [self.results.pop(j.job_id) for j in jobs if j.job_id in self.results]
             self.wanted -= {j.job_id for j in jobs}

@@ -23,7 +23,7 @@ class RolloutWorker(SerlNode):
         self.shapes = shapes_for(self.cfg)
         self.env = make_env(self.cfg.env_id, max_episode_steps=self.cfg.max_episode_steps or None)
         self.jobs: queue.Queue = queue.Queue()
-        self.seen: set[str] = set()
+        self.pending: set[str] = set()  # job ids queued or running (a job sent again after it finished is run again)
         self.newest = 0  # jobs come in generation order; an older one is stale
         self.send_rollout = self.publisher("rollouts")
         dims = {"n_params": self.shapes.n_params}
@@ -34,12 +34,12 @@ class RolloutWorker(SerlNode):
         self.state = "ready"
 
     def on_job(self, h: dict, seg: dict) -> None:
-        if h["worker"] != self.get_name() or h["job_id"] in self.seen:
+        if h["worker"] != self.get_name() or h["job_id"] in self.pending:
             return
         if h["generation"] < self.newest:
             return self.drop_stale("jobs", f"job {h['job_id']} of generation {h['generation']}; newest {self.newest}")
         self.newest = h["generation"]
-        self.seen.add(h["job_id"])
+        self.pending.add(h["job_id"])
         self.jobs.put(Job(h["job_id"], int(h["seed"]), int(h["generation"]), EpisodeKind[h["kind"].upper()], int(h["index"]),
                           int(h["episodes"]), float(h["noise"]), seg["params"].reshape(-1), int(h["seed_generation"])))
 
@@ -52,6 +52,7 @@ class RolloutWorker(SerlNode):
             self.state = f"running {job.job_id}"
             r = run_job(self.env, job, self.shapes)
             self.send_rollout(*rollout_message(r, self.get_name()))
+            self.pending.discard(job.job_id)
             self.counters["jobs_done"] += 1
             self.counters["frames"] += r.frames
             self.state = "ready"
