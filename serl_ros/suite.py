@@ -34,7 +34,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
 
 from .core.config import VARIANTS, ConfigError, load_config, parse_set
 
