@@ -58,9 +58,9 @@ from serl_ros.core.loop import TIMING_COLUMNS, shapes_for  # noqa: E402
 REPO = Path(__file__).resolve().parent.parent
 RUN_SYSTEM = REPO / "test" / "run_system.sh"
 
-# The tiny config with a budget that keeps the node system busy for ~20 s after start-up (~30 generations):
-# the injections (some wait for the drop to be logged) must all land before the run ends.
-PARAMS = params_text(total_frames=6000)  # long enough that every injection lands before the end
+# The tiny config (~15 generations). The run is paused (the coordinator's pause service) while the messages
+# go in, so however fast it runs, every injection lands mid-run; it is resumed and runs to its end.
+PARAMS = params_text(total_frames=3000)
 
 WORKER = "rollout_worker_1"
 NODES = ("coordinator", "evolution", "experience_filter", "learner", WORKER)
@@ -381,6 +381,17 @@ class Injector:
         self.node.create_subscription(String, st.full_name(ns), self.on_status, st.qos_profile())
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diag, SCHEMAS["diagnostics"].qos_profile())
 
+    def call(self, service: str) -> None:
+        """Call one of the coordinator's std_srvs/Trigger services (by schema name) and wait for the answer."""
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, SCHEMAS[service].full_name(self.ns))
+        if not client.wait_for_service(timeout_sec=30.0):
+            pytest.fail(f"no {client.srv_name} service")
+        future = client.call_async(Trigger.Request())
+        if not self.spin_until(future.done, 30.0) or not future.result().success:
+            pytest.fail(f"{client.srv_name} did not answer success")
+
     def on_status(self, msg: String) -> None:
         self.status = codec.decode_json(SCHEMAS["status"], msg)
         if self.status["state"] == "done" and self.done_at is None:
@@ -475,6 +486,12 @@ def bad_run(tmp_path_factory):
         # (if a node never subscribes, go on after 15 s: the cases of that node fail, not the whole test)
         res["timeline"]["unmatched"] = [] if inj.spin_until(lambda: not inj.matched(), 15.0, 0.2) else inj.matched()
         inj.spin_until(lambda: False, 0.5)  # let the other side match our publishers too
+        inj.spin_until(lambda: inj.status.get("generation", 0) >= STALE_AFTER or proc.poll() is not None, 30.0)
+        if inj.status.get("generation", 0) < STALE_AFTER:
+            pytest.fail(f"the run never passed generation {STALE_AFTER} (status {inj.status}):\n{tail()}")
+        inj.call("srv_pause")
+        if not inj.spin_until(lambda: inj.status.get("state") == "paused", 30.0):
+            pytest.fail(f"the run did not pause (status {inj.status}):\n{tail()}")
         res["timeline"]["malformed_at_generation"] = inj.status.get("generation")
         sent_on: Counter = Counter()
 
@@ -492,9 +509,6 @@ def bad_run(tmp_path_factory):
             for case, (build, _) in cases(topic).items():
                 send(topic, build(topic))
                 res["sent"][(topic, case)] += 1
-        inj.spin_until(lambda: inj.status.get("generation", 0) >= STALE_AFTER or proc.poll() is not None, 30.0)
-        if inj.status.get("generation", 0) < STALE_AFTER:
-            pytest.fail(f"the run never passed generation {STALE_AFTER} (status {inj.status}):\n{tail()}")
         res["timeline"]["stale_at_generation"] = inj.status.get("generation")
         for topic in STALE:
             send(topic, valid_message(topic))
@@ -505,6 +519,7 @@ def bad_run(tmp_path_factory):
 
         res["timeline"]["counted"] = inj.spin_until(lambda: all_counted() or proc.poll() is not None, 10.0)
         res["timeline"]["counted_at_generation"] = inj.status.get("generation")
+        inj.call("srv_resume")
         inj.spin_until(lambda: proc.poll() is not None, 120.0)
         inj.spin_until(lambda: inj.done_at is not None, 1.0)
         if proc.poll() is None:
