@@ -13,7 +13,6 @@ run's frames/s, updates/s over its train phase, and seconds per phase. Numbers, 
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import sys
 import tempfile
@@ -27,7 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from serl_ros.core.buffers import Batch  # noqa: E402
 from serl_ros.core.loop import PHASES  # noqa: E402
 from serl_ros.core.td3 import TD3, TD3Config  # noqa: E402
-from serl_ros.train import main as train_main  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_loop import run_once  # noqa: E402  (one serl-train run and its per-phase totals)
 
 
 def td3_rate(device: str, seconds: float, batch: int) -> float:
@@ -47,20 +47,6 @@ def td3_rate(device: str, seconds: float, batch: int) -> float:
         n += 1
     sync()
     return n / (time.perf_counter() - t0)
-
-
-def train_rate(device: str, env: str, variant: str, frames: int, out: Path) -> dict[str, float]:
-    d = out / f"{variant}-{device.replace(':', '')}"
-    sets = [f"env_id={env}", f"variant={variant}", f"total_frames={frames}", "learning_starts=1000", f"test_every={frames}",
-            "test_episodes=1", f"device={device}"]
-    t0 = time.perf_counter()
-    if train_main([x for s in sets for x in ("--set", s)] + ["--run-dir", str(d), "--quiet"]) != 0:
-        raise SystemExit(f"serl-train failed on {device}")
-    wall = time.perf_counter() - t0
-    rows = list(csv.DictReader(open(d / "metrics.csv", newline="")))
-    phase = {p: sum(float(r[f"time_{p}"]) for r in rows) for p in PHASES}
-    updates = sum(int(r["updates"]) for r in rows)
-    return {"wall": wall, "frames": int(rows[-1]["frames"]), "updates": updates, **phase}
 
 
 def main() -> None:
@@ -85,11 +71,11 @@ def main() -> None:
             for dev in devices:
                 if dev.startswith("cuda") and not torch.cuda.is_available():
                     continue
-                r = train_rate(dev, args.env, args.variant, args.frames, Path(tmp))
-                ups = r["updates"] / r["train"] if r["train"] > 0 else float("nan")
-                phases = ", ".join(f"{p} {r[p]:.1f}" for p in PHASES)
-                print(f"{dev}: serl-train {args.variant} on {args.env}, {r['frames']:,} frames in {r['wall']:.1f} s = "
-                      f"{r['frames'] / r['wall']:.1f} frames/s, {r['wall'] / r['frames'] * 1e4:.1f} s per 10k frames, "
+                r = run_once(args.env, args.variant, args.frames, 0, [f"device={dev}", "test_episodes=1"], Path(tmp))
+                ups = r["updates"] / r["time_train"] if r["time_train"] > 0 else float("nan")
+                phases = ", ".join(f"{p} {r[f'time_{p}']:.1f}" for p in PHASES)
+                print(f"{dev}: serl-train {args.variant} on {args.env}, {int(r['frames']):,} frames in {r['wall_s']:.1f} s = "
+                      f"{r['frames'] / r['wall_s']:.1f} frames/s, {r['wall_s'] / r['frames'] * 1e4:.1f} s per 10k frames, "
                       f"{ups:.1f} updates/s in train; seconds by phase: {phases}")
 
 

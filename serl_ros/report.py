@@ -304,7 +304,8 @@ def plot_diagnostics(env: str, label: str, run: Run, path: Path) -> None:
     ax.plot(frames, run.col("rl_fitness"), label="RL agent (episode return)", lw=0.9)
     ax.plot(frames, run.col("fitness_best"), label="population best", lw=0.9)
     ax.plot(frames, run.col("fitness_mean"), label="population mean", lw=0.9)
-    ax.plot(*zip(*run.curve), "k.-", label="test score (champion)", lw=0.9) if run.curve else None
+    if run.curve:
+        ax.plot(*zip(*run.curve), "k.-", label="test score (champion)", lw=0.9)
     ax.set_title("RL agent beside the population")
     ax.set_xlabel("frames")
     ax.legend(fontsize=8)

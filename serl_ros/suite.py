@@ -34,7 +34,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-
 from .core.config import VARIANTS, ConfigError, load_config, parse_set
 
 STATE_FILE = "suite.json"  # in each run directory: what the suite asked for and whether it finished
@@ -79,15 +78,13 @@ def plan(envs: list[str], variants: list[str], seeds: list[int], frames: int, se
             raise ConfigError(f"--variants: unknown variant {v!r}; one of {', '.join(VARIANTS)}")
     if frames <= 0:
         raise ConfigError("--frames must be > 0")
-    parsed = parse_set(sets)  # checks names and types now, not in the 18th subprocess
-    common = tuple((k, _text(parsed[k])) for k in parsed)
+    common = tuple(parse_set(sets).items())  # NAME=VALUE strings; the whole config is checked below
     axes: list[tuple[str, str] | None] = []
     for g in grid:
         name, sep, values = g.partition("=")
         if not sep or not values:
             raise ConfigError(f"--grid {g!r}: write NAME=V1,V2,...")
         for v in values.split(","):
-            parse_set([f"{name}={v}"])  # a bad name or value fails here, with the parameter's rule
             axes.append((name, v))
     if not axes:
         axes = [None]
@@ -100,10 +97,6 @@ def plan(envs: list[str], variants: list[str], seeds: list[int], frames: int, se
             checked.add(key)
             load_config(config, overrides)
     return specs
-
-
-def _text(v) -> str:
-    return "[" + ", ".join(str(x) for x in v) + "]" if isinstance(v, (list, tuple)) else str(v)
 
 
 def run_state(path: Path) -> dict:
