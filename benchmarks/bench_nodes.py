@@ -1,12 +1,13 @@
 """The same config through `serl-train` and through the node system (strict and async, 1 and 2 workers).
 
     python benchmarks/bench_nodes.py                 # Hopper-v5, serl_os_ef, 6,000 frames
-    python benchmarks/bench_nodes.py --frames 12000 --config config/default.yaml
+    python benchmarks/bench_nodes.py --frames 12000 --repeat 3   # 3 interleaved rounds, medians
 
-Prints, per setup: wall-clock, frames/s, TD3 updates/s, the test score, and for strict mode the messaging
-cost per generation (node-system wall − in-process wall, over the generations: encode + transport + decode +
-waiting); then the codec's own encode/decode time for one Hopper job and one 1,000-step rollout.
-Every node is a separate process on this machine (2 cores shared by all), on an isolated ROS domain.
+Prints, per setup: wall-clock (end to end, and the generations alone), frames/s, TD3 updates/s, the test
+score, seconds by phase, and the messaging cost per generation (encode + transport + decode, measured from
+the nodes' own traces: SERL_ROS_TRACE, see docs/system.md); then the codec's own encode/decode time for one
+Hopper job and one 1,000-step rollout. Every node is a separate process on this machine (2 cores shared by
+all), on an isolated ROS domain. This machine's speed drifts by up to 20 % between minutes: use --repeat.
 """
 
 from __future__ import annotations
@@ -67,11 +68,65 @@ def codec_cost() -> tuple[float, float]:
     return t_job, t_roll
 
 
+def messaging(trace_dir: Path, gens: int) -> dict[str, float]:
+    """Seconds per generation that messages spent between nodes, from the SERL_ROS_TRACE files: for every job,
+    evolution's publish to the worker's decoded copy plus the end of the episodes to evolution's decoded
+    result (encode + transport + decode both ways, with the wait in the receiving executor); for every train
+    request, the request's way in and the report's way back; for GO, the batch's round trip less the learner's
+    compute. Jobs queued at a busy worker are not counted (that wait is work, not messaging)."""
+    ev: dict[str, dict[str, float]] = {}
+    for f in trace_dir.glob("*.trace"):
+        for line in f.read_text().splitlines():
+            t, e, *i = line.split()
+            ev.setdefault(i[0] if i else "", {})[e] = float(t)
+    jobs = train = go = 0.0
+    go_compute = sum(e["go_done"] - e["go_start"] for e in ev.values() if "go_done" in e and "go_start" in e)
+    for i, e in ev.items():
+        if {"job_out", "job_in", "ran", "result_in"} <= e.keys():
+            jobs += (e["job_in"] - e["job_out"]) + (e["result_in"] - e["ran"])
+        elif {"train_out", "train_in", "train_done", "train_back"} <= e.keys():
+            train += (e["train_in"] - e["train_out"]) + (e["train_back"] - e["train_done"])
+        elif {"go_out", "go_back"} <= e.keys():
+            go += e["go_back"] - e["go_out"]
+    go -= go_compute
+    n = max(gens, 1)
+    return {"jobs": jobs / n, "train": train / n, "go": go / n, "total": (jobs + train + go) / n}
+
+
+def run_setup(setup: str, params: Path, d: Path, env: dict) -> float | None:
+    t0 = time.perf_counter()
+    if setup == "inprocess":
+        cmd = [sys.executable, "-m", "serl_ros.train", "--config", str(params), "--run-dir", str(d), "--quiet"]
+        rc = subprocess.run(cmd, cwd=REPO, env={**env, "PYTHONPATH": str(REPO)}, capture_output=True, text=True)
+    else:
+        mode, workers = setup.split("-")
+        trace = Path(str(d) + ".trace")
+        trace.mkdir(parents=True, exist_ok=True)
+        cmd = [str(REPO / "test" / "run_system.sh"), str(params), str(d), workers, mode]
+        rc = subprocess.run(cmd, env={**env, "SERL_NS": f"/bench_{setup.replace('-', '_')}", "SERL_ROS_TRACE": str(trace)},
+                            capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if rc.returncode != 0:
+        print(f"{setup}: failed ({rc.returncode}): {rc.stdout[-1500:]} {rc.stderr[-1500:]}")
+        return None
+    return wall
+
+
+def walls(rs: list[dict]) -> str:
+    return " ".join(f"{r['wall']:.1f}" for r in rs)
+
+
+def median(xs: list[float]) -> float:
+    xs = sorted(xs)
+    return xs[len(xs) // 2] if len(xs) % 2 else 0.5 * (xs[len(xs) // 2 - 1] + xs[len(xs) // 2])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(REPO / "config" / "default.yaml"))
     ap.add_argument("--frames", type=int, default=6000)
     ap.add_argument("--setups", nargs="+", default=["inprocess", "strict-1", "strict-2", "async-1", "async-2"])
+    ap.add_argument("--repeat", type=int, default=1, help="rounds of all setups, interleaved; medians are reported")
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
     out = Path(a.out or tempfile.mkdtemp(prefix="serl_bench_nodes_"))
@@ -84,42 +139,49 @@ def main() -> None:
     params.write_text("/**:\n  ros__parameters:\n" + "".join(f"    {k}: {v}\n" for k, v in values.items()))
     print(f"config {a.config} with {values['total_frames']} frames; runs under {out}; load {os.getloadavg()}")
     env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": str(1 + os.getpid() % 101)}
-    results = []
-    for setup in a.setups:
-        d = out / setup
-        t0 = time.perf_counter()
-        if setup == "inprocess":
-            cmd = [sys.executable, "-m", "serl_ros.train", "--config", str(params), "--run-dir", str(d), "--quiet"]
-            rc = subprocess.run(cmd, cwd=REPO, env={**env, "PYTHONPATH": str(REPO)}, capture_output=True, text=True)
-        else:
-            mode, workers = setup.split("-")
-            cmd = [str(REPO / "test" / "run_system.sh"), str(params), str(d), workers, mode]
-            rc = subprocess.run(cmd, env={**env, "SERL_NS": f"/bench_{setup.replace('-', '_')}"}, capture_output=True, text=True)
-        wall = time.perf_counter() - t0
-        if rc.returncode != 0:
-            print(f"{setup}: failed ({rc.returncode}): {rc.stdout[-1500:]} {rc.stderr[-1500:]}")
+    runs: dict[str, list[dict]] = {s: [] for s in a.setups}
+    for k in range(a.repeat):
+        for setup in a.setups:
+            d = out / f"{setup}.{k}"
+            wall = run_setup(setup, params, d, env)
+            if wall is None:
+                continue
+            r = summarize(setup, d, wall)
+            if setup != "inprocess":
+                r["msg"] = messaging(Path(str(d) + ".trace"), r["gens"])
+            runs[setup].append(r)
+            print(f"  round {k + 1}: {setup}: {wall:.1f} s (generations {r['gen_wall']:.1f} s)", flush=True)
+    base = runs.get("inprocess") or []
+    b_wall = median([r["wall"] for r in base]) if base else float("nan")
+    b_gen = median([r["gen_wall"] for r in base]) if base else float("nan")
+    print(f"\nmedians over {a.repeat} round(s); x: ratio to in-process (end to end / generations only)")
+    print(f"{'setup':10s} {'wall s':>8s} {'x':>5s} {'gen s':>7s} {'x':>5s} {'frames':>7s} {'frames/s':>9s} {'updates':>8s} "
+          f"{'upd/s':>7s} {'gens':>5s} {'msg s/gen':>9s} {'test':>8s}  walls")
+    for setup, rs in runs.items():
+        if not rs:
             continue
-        results.append(summarize(setup, d, wall))
-        print(f"  {setup}: {wall:.1f} s", flush=True)
-    base = next((r for r in results if r["name"] == "inprocess"), None)
-    print(f"\n{'setup':10s} {'wall s':>8s} {'x in-proc':>9s} {'frames':>7s} {'frames/s':>9s} {'updates':>8s} {'upd/s':>7s} "
-          f"{'gens':>5s} {'msg s/gen':>9s} {'gen s':>7s} {'x':>5s} {'test':>8s}")
-    for r in results:
-        ratio = r["wall"] / base["wall"] if base else float("nan")
-        per_gen = (r["wall"] - base["wall"]) / r["gens"] if base and r["name"].startswith("strict") else float("nan")
-        print(f"{r['name']:10s} {r['wall']:8.1f} {ratio:9.2f} {r['frames']:7d} {r['frames'] / r['wall']:9.1f} "
-              f"{r['updates']:8d} {r['updates'] / r['wall']:7.1f} {r['gens']:5d} {per_gen:9.3f} {r['gen_wall']:7.1f} "
-              f"{r['gen_wall'] / base['gen_wall'] if base else float('nan'):5.2f} {r['test']:>8s}")
-    print(f"\nseconds by phase (as the evolution node or serl-train times them; train = RL episode + TD3 updates, "
-          f"with the learner's reply)\n{'setup':10s} " + " ".join(f"{p:>8s}" for p in PHASES) + f" {'upd/s in train':>15s}")
-    for r in results:
-        ups = r["updates"] / r["phases"]["train"] if r["phases"]["train"] > 0 else float("nan")
-        print(f"{r['name']:10s} " + " ".join(f"{r['phases'][p]:8.1f}" for p in PHASES) + f" {ups:15.1f}")
+        w, g = median([r["wall"] for r in rs]), median([r["gen_wall"] for r in rs])
+        fr, up = rs[0]["frames"], rs[0]["updates"]
+        msg = median([r["msg"]["total"] for r in rs]) if "msg" in rs[0] else float("nan")
+        print(f"{setup:10s} {w:8.1f} {w / b_wall:5.2f} {g:7.1f} {g / b_gen:5.2f} {fr:7d} {fr / w:9.1f} {up:8d} {up / w:7.1f} "
+              f"{rs[0]['gens']:5d} {msg:9.3f} {rs[0]['test']:>8s}  {walls(rs)}")
+    print(f"\nseconds by phase, medians (as the evolution node or serl-train times them; train = RL episode + TD3 "
+          f"updates, with the learner's reply)\n{'setup':10s} " + " ".join(f"{p:>8s}" for p in PHASES) + f" {'upd/s in train':>15s}")
+    for setup, rs in runs.items():
+        if not rs:
+            continue
+        ph = {p: median([r["phases"][p] for r in rs]) for p in PHASES}
+        ups = rs[0]["updates"] / ph["train"] if ph["train"] > 0 else float("nan")
+        print(f"{setup:10s} " + " ".join(f"{ph[p]:8.1f}" for p in PHASES) + f" {ups:15.1f}")
+    print("\nmessaging per generation, medians (encode + transport + decode, from the nodes' traces), seconds")
+    for setup, rs in runs.items():
+        if rs and "msg" in rs[0]:
+            print(f"{setup:10s} " + "  ".join(f"{k} {median([r['msg'][k] for r in rs]):.3f}" for k in ("jobs", "train", "go", "total")))
     t_job, t_roll = codec_cost()
     print(f"\ncodec: encode+decode of one Hopper job (70k params) {1e3 * t_job:.2f} ms; "
           f"of one 1,000-step rollout {1e3 * t_roll:.2f} ms")
     print("wall s: the whole command, with process start-up, discovery and the final checkpoint; gen s: the sum of "
-          "the generations' own time (metrics.csv wall_s), and x its ratio to in-process.")
+          "the generations' own time (metrics.csv wall_s).")
 
 
 if __name__ == "__main__":

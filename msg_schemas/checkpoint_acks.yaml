@@ -7,7 +7,7 @@ encoding: json_string
 qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
 publishers: [evolution, learner]
 subscribers: [coordinator]
-description: A node's answer to a checkpoint command on control.
+description: A node's answer to a checkpoint or restore command on control.
 fields:
   node:
     type: str
@@ -17,7 +17,12 @@ fields:
     type: int
     min: 0
     units: generations
-    description: the checkpointed generation, as in the command
+    description: the checkpointed (or restored) generation, as in the command
+  op:
+    type: str
+    enum: [checkpoint, restore]
+    optional: true
+    description: which command this answers (checkpoint when absent)
   path:
     type: str
     description: the file written (empty when ok is false)

@@ -7,21 +7,32 @@ encoding: json_string
 qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
 publishers: [coordinator]
 subscribers: [evolution, rollout_worker, experience_filter, learner]
-description: The coordinator's commands to every node (the generation clock, pause/resume, checkpoints, stop).
+description: >-
+  The coordinator's commands to every node (the generation clock, pause/resume, checkpoints, stop, and
+  restore: every node goes back to a checkpoint after the learner was lost and restarted).
 fields:
   command:
     type: str
-    enum: [run_generation, pause, resume, stop, checkpoint]
+    enum: [run_generation, pause, resume, stop, checkpoint, restore]
     description: what to do
   generation:
     type: int
     min: 0
     units: generations
-    description: the generation the command refers to (the one to run, or the one being checkpointed)
+    description: the generation the command refers to (the one to run, the one being checkpointed, or the one restored)
   expect_kept:
     type: list[str]
     optional: true
     description: checkpoint command only; accepted trajectories the learner must hold before saving
   checkpoint_dir:
     type: str
-    description: where to write checkpoint files (checkpoint command), empty otherwise
+    description: >-
+      where to write checkpoint files (checkpoint command), the checkpoint.pt to go back to (restore
+      command), empty otherwise
+  attempt:
+    type: int
+    min: 1
+    optional: true
+    description: >-
+      restore command only; the run's restore count. Job and request ids of attempt k end in `.r<k>`;
+      a node drops messages of an earlier attempt as stale

@@ -16,6 +16,11 @@ fields:
     min: 0
     units: generations
     description: the finished generation
+  attempt:
+    type: int
+    min: 0
+    optional: true
+    description: the run's restore count when the generation ran (0 when absent); the coordinator takes only the current one's
   row:
     type: dict
     description: "the metrics row: column name -> value (number, string, bool or null)"

@@ -295,3 +295,65 @@ def test_pause_checkpoint_resume_stop_services(tmp_path):
         rclpy.shutdown(context=ctx)
     assert proc.returncode == 0, out[-3000:]
     assert not leftover_processes(ns)
+
+
+def test_learner_killed_is_restarted_from_the_last_checkpoint(reference, tmp_path):
+    """SIGKILL the learner of a coordinator that spawned its children: every node goes back to the last
+    checkpoint, a new learner starts from it, and the run ends with the same metrics as serl-train."""
+    params, expected = reference
+    run = tmp_path / "run"
+    ns = f"/relearn_{os.getpid()}"
+    coord = ros2run("coordinator", "--ros-args", "--params-file", str(params), "-p", f"namespace:={ns}", "-p", f"run_dir:={run}",
+                    "-p", "checkpoint_every:=1", "-p", "heartbeat_timeout:=2.0")
+    proc = launch(coord, tmp_path / "run.out", {**os.environ})
+    try:
+        wait_rows(run, 2)
+        learners = [int(p.split(":")[0]) for p in leftover_processes(ns) if "__node:=learner" in p]
+        assert len(learners) == 1, leftover_processes(ns)
+        os.kill(learners[0], signal.SIGKILL)
+        out = finish(proc)
+    finally:
+        stop_process_group(proc)
+    assert proc.returncode == 0, out[-3000:]
+    assert "learner lost during generation" in out and "continuing with a new learner" in out, out[-3000:]
+    same_run(algorithmic(rows(run)), expected, run)
+    assert not leftover_processes(ns)
+
+
+def test_learner_restarted_by_hand_continues_the_run(reference, tmp_path):
+    """With nodes started by hand (spawn:=false, as on several machines): SIGKILL the learner, start a new
+    one with `resume:=<run_dir>/checkpoint.pt` the way the coordinator's error line says, and the run ends
+    with the same metrics as serl-train. A learner started without resume is refused first (named fix)."""
+    params, expected = reference
+    run = tmp_path / "run"
+    ns = f"/byhand_{os.getpid()}"
+    proc = start_system(params, run, 1, "strict", ns, "-p", "checkpoint_every:=1", "-p", "heartbeat_timeout:=2.0")
+    extra = []
+    try:
+        wait_rows(run, 2)
+        learners = [int(p.split(":")[0]) for p in leftover_processes(ns) if "__node:=learner" in p]
+        assert len(learners) == 1, leftover_processes(ns)
+        os.kill(learners[0], signal.SIGKILL)
+        coordinator_out = Path(f"{run}.out")
+        deadline = time.time() + 60
+        while "start the learner again from the checkpoint" not in coordinator_out.read_text(errors="replace"):
+            assert time.time() < deadline, coordinator_out.read_text(errors="replace")[-3000:]
+            time.sleep(0.2)
+        args = ["--ros-args", "--params-file", str(params), "-p", f"namespace:={ns}", "-r", f"__ns:={ns}", "-r", "__node:=learner"]
+        wrong = launch(ros2run("learner", *args), tmp_path / "wrong.out")  # no resume: must not be taken
+        extra.append(wrong)
+        deadline = time.time() + 60
+        while "started from generation 0, not from the checkpoint" not in coordinator_out.read_text(errors="replace"):
+            assert time.time() < deadline and proc.poll() is None, coordinator_out.read_text(errors="replace")[-3000:]
+            time.sleep(0.2)
+        assert len(rows(run)) <= 2
+        stop_process_group(wrong)
+        extra.append(launch(ros2run("learner", *args, "-p", f"resume:={run / 'checkpoint.pt'}"), tmp_path / "learner.out"))
+        out = finish(proc)
+    finally:
+        stop_process_group(proc)
+        for p in extra:
+            stop_process_group(p)
+    assert proc.returncode == 0, out[-3000:]
+    assert "continuing with a new learner" in out, out[-3000:]
+    same_run(algorithmic(rows(run)), expected, run)

@@ -269,7 +269,7 @@ def validate(cfg: Config) -> None:
 # Keys that belong to the ROS node system (coordinator and friends), accepted in shared parameter files and
 # ignored by the in-process trainer, so that one YAML serves both.
 SYSTEM_KEYS = frozenset({"spawn", "workers", "sync_mode", "namespace", "run_dir", "resume", "heartbeat_timeout",
-                         "worker_timeout", "job_retry", "generation_timeout", "start_timeout", "heartbeat_period",
+                         "worker_timeout", "job_retry", "jobs_in_flight", "generation_timeout", "start_timeout", "heartbeat_period",
                          "use_sim_time"})
 
 

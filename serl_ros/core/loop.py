@@ -21,12 +21,12 @@ from typing import Callable, Protocol
 import numpy as np
 
 from .config import Config
-from .envs import env_info, make_env
+from .envs import make_env
 from .evolution import EvolutionCore
 from .experience_filter import filter_accepts
 from .learner import LearnerCore, TrainReport
 from .population import frames_fraction, split_population
-from .rollout import EpisodeKind, Job, JobResult, NumpyPolicy, Shapes, run_job
+from .rollout import EpisodeKind, Job, JobResult, NumpyPolicy, Shapes, run_job, shapes_for  # noqa: F401 (shapes_for: for callers)
 
 PHASES = ("evaluate", "filter", "train", "select", "mutate", "sync", "test")
 
@@ -36,14 +36,6 @@ _STREAM_TD3, _STREAM_ACTOR, _STREAM_SELECTOR, _STREAM_EVOLUTION, _STREAM_LEARNER
 
 def derived_seed(seed: int, stream: int, index: int = 0) -> int:
     return int(np.random.SeedSequence([int(seed), 9001, stream, index]).generate_state(1, dtype=np.uint32)[0])
-
-
-def shapes_for(cfg: Config) -> Shapes:
-    """Actor shapes of a run, read off its environment."""
-    env = make_env(cfg.env_id, max_episode_steps=cfg.max_episode_steps or None)
-    info = env_info(env)
-    env.close()
-    return Shapes(info.obs_dim, info.act_dim, tuple(cfg.hidden_sizes), info.max_action)
 
 
 def apply_torch_threads(cfg: Config) -> None:

@@ -16,7 +16,7 @@ from typing import Any, Callable
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from ..codec import CodecError, DropCounter, decode, decode_json, encode, encode_json, load_schemas
@@ -68,14 +68,38 @@ class SerlNode(Node):
         self.drops = DropCounter()
         self.state = "starting"
         self.counters: dict[str, Any] = {}
+        self.attempt = 0  # the run's restore count, as far as this node knows (see attempt_of)
         self.lock = threading.RLock()
         # notified after every message a subscribe() callback handled: waits block on it instead of polling
         # (a waiter that wakes every 2 ms steals the cores from the learner's torch threads)
         self.changed = threading.Condition()
         self._pubs: list[tuple[str, Any, list[str]]] = []  # (schema, publisher, subscriber roles it must reach)
         self._subs: list[tuple[str, Any, list[str]]] = []  # (schema, subscription, publisher roles it must hear)
+        self.trace = Trace(self.get_name())
         self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", self.schemas["diagnostics"].qos_profile())
         self.create_timer(float(self.extra["heartbeat_period"]), self._heartbeat)
+        # until discovery is complete, heartbeats go out every 0.1 s: the run starts as soon as all have matched
+        self._early = self.create_timer(0.1, self._early_heartbeat)
+
+    # ------------------------------------------------------------ attempts (restores)
+    def see_attempt(self, k: int) -> None:
+        """The run is at attempt `k` (its k-th restore): a newer one moves this node to it (`new_attempt`)."""
+        if k > self.attempt:
+            self.attempt = k
+            self.new_attempt(k)
+
+    def current(self, ident: str, name: str) -> bool:
+        """False, with the message dropped as stale, for a job or request id of an attempt before this node's;
+        an id of a newer attempt first moves the node to it (messages of two writers can arrive in any order)."""
+        k = attempt_of(ident)
+        if k < self.attempt:
+            self.drop_stale(name, f"{ident} is from attempt {k}; the run was restored to attempt {self.attempt}", "job_id")
+            return False
+        self.see_attempt(k)
+        return True
+
+    def new_attempt(self, k: int) -> None:
+        """Forget what belongs to earlier attempts (subclasses: queues, partial generations)."""
 
     def listen_to_control(self) -> None:
         """Called by run_node once the node is fully built: from now on `control` commands reach it."""
@@ -83,9 +107,11 @@ class SerlNode(Node):
             self.subscribe("control", self.on_command)
 
     def on_command(self, f: dict) -> None:
-        """`control` from the coordinator; every node obeys `stop` (subclasses handle the rest)."""
+        """`control` from the coordinator; every node obeys `stop` and `restore` (subclasses handle the rest)."""
         if f["command"] == "stop":
             self.stop()
+        elif f["command"] == "restore":
+            self.see_attempt(int(f.get("attempt") or 0))
 
     def stop(self) -> None:
         """Leave spin() (and main_loop) soon, from any thread (run_node then destroys the node)."""
@@ -159,6 +185,12 @@ class SerlNode(Node):
         arr.status = [st]
         self._diag.publish(arr)
 
+    def _early_heartbeat(self) -> None:
+        self._heartbeat()
+        if self._early is not None and self.matched():
+            self._early.cancel()
+            self._early = None
+
     def matched(self) -> bool:
         """Discovery is complete for this node: until then a message could be lost for good (DDS discovery
         takes a moment, longer under load, and a volatile reader never gets what was sent before it matched).
@@ -194,9 +226,9 @@ def _namespace_remap(args: list[str]) -> list[str]:
     return out
 
 
-def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None, threads: int = 3,
+def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None,
              own_signals: bool = False) -> int:
-    """`main()` of every node: init, spin a multi-threaded executor, stop cleanly on SIGINT/SIGTERM.
+    """`main()` of every node: init, spin a single-threaded executor, stop cleanly on SIGINT/SIGTERM.
     With `own_signals` the node handles SIGINT/SIGTERM itself (the coordinator: it must still talk to the
     others after the signal, to checkpoint and stop them)."""
     from rclpy.signals import SignalHandlerOptions
@@ -208,7 +240,10 @@ def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None, thr
     try:
         node = factory()
         node.listen_to_control()
-        executor = MultiThreadedExecutor(num_threads=threads)
+        # One thread runs every callback (each only decodes, checks and stores). rclpy's MultiThreadedExecutor
+        # busy-loops while a callback of a mutually exclusive group runs and fights that callback for the GIL:
+        # measured here, it made a job's round trip 50-600 ms and strict runs 1.5x slower (docs/system.md).
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         node.executor_ref = executor
         if hasattr(node, "main_loop"):
@@ -230,6 +265,7 @@ def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None, thr
             try:
                 node.shutdown()
             finally:
+                node.trace.close()
                 node.destroy_node()
         rclpy.try_shutdown()
     return rc
@@ -242,6 +278,35 @@ def _spin_quietly(executor, node) -> None:
         pass
     finally:
         node.shutdown()  # tells main_loop to return
+
+
+def attempt_of(ident: str) -> int:
+    """The attempt a job or request id belongs to: ids issued after the run's k-th restore end in `.r<k>`."""
+    _, sep, k = ident.rpartition(".r")
+    return int(k) if sep and k.isdigit() else 0
+
+
+def with_attempt(ident: str, k: int) -> str:
+    return f"{ident}.r{k}" if k else ident
+
+
+class Trace:
+    """`SERL_ROS_TRACE=DIR`: every node appends `time event id` lines (time.time(), one file per node) at the
+    points a message passes, so `benchmarks/trace_report.py` can split a round trip into transport, queueing
+    and work. Off (one attribute test per event) unless the variable is set."""
+
+    def __init__(self, node_name: str):
+        d = os.environ.get("SERL_ROS_TRACE", "")
+        self.f = open(os.path.join(d, f"{node_name}.trace"), "a", buffering=1 << 16) if d else None
+
+    def __call__(self, event: str, ident: str = "") -> None:
+        if self.f is not None:
+            self.f.write(f"{time.time():.6f} {event} {ident}\n")
+
+    def close(self) -> None:
+        if self.f is not None:
+            self.f.close()
+            self.f = None
 
 
 def wait_until(predicate: Callable[[], bool], timeout: float | None, stop: Callable[[], bool] = lambda: False,

@@ -104,8 +104,11 @@ class Coordinator(SerlNode):
         self.acks: dict[tuple[str, int], dict] = {}
         self.seen: dict[str, float] = {}
         self.matched_nodes: dict[str, bool] = {}
+        self.node_values: dict[str, dict[str, str]] = {}  # each node's last heartbeat key/values
+        self.attempt = 0  # restores so far (a lost learner restarted from the last checkpoint)
+        self.learner_pid = ""
         self.subscribe("generation_reports", self.on_report)
-        self.subscribe("checkpoint_acks", lambda f: self.acks.__setitem__((f["node"], int(f["generation"])), f))
+        self.subscribe("checkpoint_acks", lambda f: self.acks.__setitem__((f["node"], int(f["generation"]), f.get("op") or "checkpoint"), f))
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, self.schemas["diagnostics"].qos_profile())
         self.paused = threading.Event()
         self.stop_asked = threading.Event()
@@ -121,16 +124,19 @@ class Coordinator(SerlNode):
         self.test_score = math.nan
 
     def on_report(self, f: dict) -> None:
+        if int(f.get("attempt") or 0) != self.attempt:
+            return self.drop_stale("generation_reports", f"attempt {f.get('attempt') or 0}; the run is at attempt {self.attempt}")
         if int(f["generation"]) != self.generation + 1:
             return self.drop_stale("generation_reports", f"generation {f['generation']}; waiting for {self.generation + 1}")
         self.reports[int(f["generation"])] = f["row"]
 
     # ------------------------------------------------------------ children
-    def spawn(self, exe: str, name: str) -> None:
+    def spawn(self, exe: str, name: str, resume: str | None = None) -> None:
         args = [str(find_executable("serl_ros", exe)), "--ros-args", "--params-file", str(self.params_file),
                 "-r", f"__ns:={self.ns}", "-r", f"__node:={name}"]
-        if self.resume_file:
-            args += ["-p", f"resume:={self.resume_file}"]
+        resume = self.resume_file if resume is None else resume
+        if resume:
+            args += ["-p", f"resume:={resume}"]
         log = open(self.run.path / f"{name}.log", "ab")
         env = {**os.environ, **single_thread_env(exe, self.extra["sync_mode"], self.cfg.torch_threads)}
         # own session: a terminal's Ctrl-C reaches the coordinator only, which then stops the children in order
@@ -165,7 +171,9 @@ class Coordinator(SerlNode):
             name = st.name[len(self.ns) + 1:] if st.name.startswith(self.ns + "/") else ""
             if name and "/" not in name and name != self.get_name():  # nodes' own heartbeats only
                 self.seen[name] = time.monotonic()
-                self.matched_nodes[name] = any(kv.key == "matched" and kv.value == "1" for kv in st.values)
+                self.node_values[name] = {kv.key: kv.value for kv in st.values}
+                self.matched_nodes[name] = self.node_values[name].get("matched") == "1"
+        self.notify()  # the start-up and restart waits look at heartbeats
 
     def dead_children(self) -> list[str]:
         return [n for n, p in self.children.items() if p.poll() is not None]
@@ -247,10 +255,11 @@ class Coordinator(SerlNode):
         d = self.run.path / ".checkpoint_parts" / f"gen-{g:06d}"
         pending = [k for k in (self.reports.get(g, {}).get("pending_kept") or "").split(";") if k]
         self.send_control({"command": "checkpoint", "generation": g, "checkpoint_dir": str(d), "expect_kept": pending})
-        if not wait_until(lambda: all((n, g) in self.acks for n in STATEFUL), 120.0, cond=self.changed):
-            self.get_logger().error(f"checkpoint of generation {g}: no answer from {[n for n in STATEFUL if (n, g) not in self.acks]}")
+        if not wait_until(lambda: all((n, g, "checkpoint") in self.acks for n in STATEFUL), 120.0, self.learner_lost, self.changed):
+            missing = [n for n in STATEFUL if (n, g, "checkpoint") not in self.acks]
+            self.get_logger().error(f"checkpoint of generation {g}: no answer from {missing}")
             return False
-        bad = [self.acks[(n, g)] for n in STATEFUL if not self.acks[(n, g)]["ok"]]
+        bad = [self.acks[(n, g, "checkpoint")] for n in STATEFUL if not self.acks[(n, g, "checkpoint")]["ok"]]
         if bad:
             self.get_logger().error(f"checkpoint of generation {g} failed: {bad}")
             return False
@@ -262,6 +271,81 @@ class Coordinator(SerlNode):
         d.rmdir()
         self.get_logger().info(f"checkpoint of generation {g}: {self.run.checkpoint_file}")
         return True
+
+    # ------------------------------------------------------------ a lost learner
+    def learner_lost(self) -> bool:
+        """The learner process exited (a spawned child), went silent, or a new learner process answers."""
+        pid = self.node_values.get("learner", {}).get("pid", "")
+        if pid and not self.learner_pid:
+            self.learner_pid = pid
+        child = self.children.get("learner")
+        return ((child is not None and child.poll() is not None) or self.node_states().get("learner") != "ok"
+                or (bool(pid) and pid != self.learner_pid))
+
+    def restart_learner(self, g: int) -> None:
+        """Generation g lost its learner. Every node goes back to the last checkpoint (restore, attempt k+1),
+        a learner started from that checkpoint joins (spawned here; with spawn:=false, started by hand), and
+        the run continues from the checkpoint's generation; in strict mode to the same end as without the fault."""
+        ckpt = self.run.checkpoint_file
+        if not ckpt.exists():
+            raise RuntimeError(f"the learner was lost during generation {g}, before the first checkpoint: start the run again")
+        loop = torch.load(ckpt, weights_only=True)["trainer"]["loop"]
+        c, frames = int(loop["generation"]), int(loop["frames"])
+        self.attempt += 1
+        self.counters["learner_restarts"] = self.attempt
+        self.get_logger().error(f"learner lost during generation {g}: every node goes back to the checkpoint of generation "
+                                f"{c} ({ckpt}) and a new learner starts from it (restore {self.attempt})")
+        restore = {"command": "restore", "generation": c, "checkpoint_dir": str(ckpt), "attempt": self.attempt}
+        old = self.children.get("learner")
+        if old is not None and old.poll() is None:  # silent but alive: it must not answer for the new one
+            old.kill()
+            old.wait()
+        old_pid = self.learner_pid
+        self.send_control(restore)
+        self.wait_ack("evolution", c, restore)
+        if "learner" in self.children:
+            self.spawn("learner", "learner", resume=str(ckpt))
+        else:
+            self.get_logger().error(f"start the learner again from the checkpoint: ros2 run serl_ros learner --ros-args "
+                                    f"--params-file {self.params_file} -r __ns:={self.ns} -p resume:={ckpt}")
+        limit = float(self.extra["start_timeout"])
+        values = lambda: self.node_values.get("learner", {})  # noqa: E731
+        refused: set[str] = set()
+
+        def joined() -> bool:
+            v = values()
+            if v.get("pid", old_pid) == old_pid or self.node_states().get("learner") != "ok":
+                return False
+            if v.get("resumed_generation") != str(c):
+                if v["pid"] not in refused:
+                    refused.add(v["pid"])
+                    self.get_logger().error(f"learner pid {v['pid']} started from generation {v.get('resumed_generation')}, "
+                                            f"not from the checkpoint of generation {c}: stop it and start it with -p resume:={ckpt}")
+                return False
+            return v.get("matched") == "1"
+
+        if not wait_until(joined, limit, self.stop_asked.is_set, self.changed):
+            raise RuntimeError(f"no learner started from the checkpoint of generation {c} within start_timeout = {limit:.0f} s "
+                               f"(its last heartbeat: {values() or 'none'}); continue with resume:={self.run.path}")
+        self.learner_pid = values()["pid"]
+        self.send_control(restore)
+        self.wait_ack("learner", c, restore)
+        self.run.truncate_metrics(c)
+        self.generation, self.frames = c, frames
+        self.reports.clear()
+        self.get_logger().warning(f"restored to generation {c}; continuing with a new learner (pid {self.learner_pid})")
+
+    def wait_ack(self, node: str, c: int, restore: dict) -> None:
+        """The node's answer to `restore` (asked again every COMMAND_RETRY s); a refusal ends the run."""
+        key = (node, c, "restore")
+        self.acks.pop(key, None)
+        deadline = time.monotonic() + float(self.extra["start_timeout"])
+        while not wait_until(lambda: key in self.acks, COMMAND_RETRY, self.stop_asked.is_set, self.changed):
+            if self.stop_asked.is_set() or time.monotonic() > deadline:
+                raise RuntimeError(f"{node} did not confirm the restore to generation {c}; continue with resume:={self.run.path}")
+            self.send_control(restore)
+        if not self.acks[key]["ok"]:
+            raise RuntimeError(f"{node} could not restore generation {c}: {self.acks[key]['error']}")
 
     def main_loop(self) -> None:
         try:
@@ -307,6 +391,8 @@ class Coordinator(SerlNode):
                 if limit and time.monotonic() - started > limit:
                     raise RuntimeError(f"generation {g} took more than generation_timeout = {limit:.0f} s (node logs in "
                                        f"{self.run.path}); continue with resume:={self.run.path}")
+                if self.learner_lost():
+                    break
                 if any(n in self.dead_children() for n in REQUIRED):
                     self.check_children()
                 states = self.node_states()
@@ -314,6 +400,10 @@ class Coordinator(SerlNode):
                     if states.get(n) != "ok":
                         raise RuntimeError(f"node {n} is {states.get(n)} during generation {g}; continue the run with "
                                            f"resume:={self.run.path} from its last checkpoint")
+            if g not in self.reports:  # the learner was lost: back to the last checkpoint, with a new learner
+                self.restart_learner(g)
+                last_ckpt = time.monotonic()
+                continue
             row = self.reports[g]
             self.generation, self.frames = g, int(row["frames"])
             metrics = {k: (math.nan if row.get(k) is None else row[k]) for k in METRIC_COLUMNS}

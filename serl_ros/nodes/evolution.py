@@ -25,7 +25,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from ..core.learner import TrainReport
 from ..core.loop import Trainer, shapes_for
-from .common import SerlNode, result_from_message, run_node, wait_until
+from .common import SerlNode, result_from_message, run_node, wait_until, with_attempt
 
 
 class RemoteExecutor:
@@ -53,6 +53,7 @@ class RemoteExecutor:
         return sorted(w for w, t in self.workers.items() if now - t < self.timeout)
 
     def on_result(self, h: dict, seg: dict) -> None:
+        self.node.trace("result_in", h["job_id"])
         with self.node.lock:
             jid = h["job_id"]
             if jid in self.wanted and jid not in self.results:
@@ -64,12 +65,19 @@ class RemoteExecutor:
                 self.node.drop_stale("rollouts", f"job {jid} was never issued (or is from a run before a restart)", "job_id")
 
     def _publish(self, job, worker: str) -> None:
+        self.node.trace("job_out", job.job_id)
         self.send({"job_id": job.job_id, "seed": job.seed, "generation": job.generation, "kind": job.kind.name.lower(),
                    "index": job.index, "episodes": job.episodes, "noise": job.noise, "worker": worker,
                    "seed_generation": job.seed_generation}, {"params": job.params})
 
+    def reset(self) -> None:
+        """A restore: nothing issued before counts (its results are stale; the same ids come back with the attempt)."""
+        self.results, self.wanted, self.completed = {}, set(), set()
+
     def run(self, jobs: list) -> list:
         node = self.node
+        for j in jobs:
+            j.job_id = with_attempt(j.job_id, node.attempt)
         with node.lock:
             self.wanted |= {j.job_id for j in jobs}
         todo = list(jobs)
@@ -79,7 +87,7 @@ class RemoteExecutor:
                 return all(j.job_id in self.results for j in jobs)
 
         while True:
-            if done() or node.stopping.is_set():
+            if done() or node.interrupted():
                 break
             alive = set(self.alive())
             now = time.monotonic()
@@ -110,7 +118,7 @@ class RemoteExecutor:
                 self._publish(job, w)
             # until the next result arrives (a callback notifies), or 0.1 s for the worker checks above
             seen = self.arrivals
-            wait_until(lambda: self.arrivals != seen or done(), 0.1, node.stopping.is_set, node.changed)
+            wait_until(lambda: self.arrivals != seen or done(), 0.1, node.interrupted, node.changed)
         with node.lock:
             out = [self.results.pop(j.job_id) for j in jobs if j.job_id in self.results]
             self.wanted -= {j.job_id for j in jobs}
@@ -138,11 +146,17 @@ class RemoteLearner:
         self.waiting_for = ""
         self.go_wanted: set[str] = set()
 
+    def reset(self) -> None:
+        """A restore: a new learner process (started from the checkpoint) counts its versions from 0."""
+        self.actor, self.actor_version, self.expected_version = None, -1, 0
+        self.reports, self.go_results, self.go_wanted, self.expect_rl, self.waiting_for = {}, {}, set(), [], ""
+
     def on_actor(self, h: dict, seg: dict) -> None:
         with self.node.lock:
             if h["version"] < self.actor_version:
                 return self.node.drop_stale("rl_actor", f"version {h['version']}; have {self.actor_version}", "version")
             self.actor_version, self.actor = int(h["version"]), np.array(seg["params"].reshape(-1))
+            self.total_updates = int(h["updates"])
 
     def on_report(self, f: dict) -> None:
         with self.node.lock:
@@ -158,7 +172,7 @@ class RemoteLearner:
             self.go_results[h["request_id"]] = np.array(seg["params"].reshape(-1))
 
     def _wait(self, pred) -> None:
-        if not wait_until(pred, None, self.node.stopping.is_set, self.node.changed):
+        if not wait_until(pred, None, self.node.interrupted, self.node.changed):
             raise RuntimeError("stopped while waiting for the learner")
 
     def actor_params(self) -> np.ndarray:
@@ -170,11 +184,13 @@ class RemoteLearner:
 
     def train(self, frames: int, t_frac: float, expect_kept: list[str] = ()) -> TrainReport:
         self.n += 1
-        rid = f"train-{self.node.trainer.generation}-{self.n}"
+        rid = with_attempt(f"train-{self.node.trainer.generation}-{self.n}", self.node.attempt)
         self.waiting_for = rid
         self.send_request({"request_id": rid, "op": "train", "generation": self.node.trainer.generation, "frames": frames,
                            "t_frac": t_frac, "expect_kept": list(expect_kept), "expect_rl": self.expect_rl})
+        self.node.trace("train_out", rid)
         self._wait(lambda: rid in self.reports)
+        self.node.trace("train_back", rid)
         with self.node.lock:
             f = self.reports.pop(rid)
         self.expected_version = int(f["actor_version"])
@@ -187,12 +203,14 @@ class RemoteLearner:
         g = self.node.trainer.generation
         ids = []
         for j, params in requests:
-            rid = f"go-{g}-{j}"
+            rid = with_attempt(f"go-{g}-{j}", self.node.attempt)
             ids.append(rid)
             with self.node.lock:
                 self.go_wanted.add(rid)
             self.send_go({"request_id": rid, "generation": g, "index": j}, {"params": params})
+        self.node.trace("go_out", f"go-{g}")
         self._wait(lambda: all(r in self.go_results for r in ids))
+        self.node.trace("go_back", f"go-{g}")
         with self.node.lock:
             return [self.go_results.pop(r) for r in ids]
 
@@ -219,7 +237,7 @@ class RemoteFilter:
 
     def decide(self, generation: int, phase: str, results: list, best: float) -> np.ndarray:
         ids = [r.job_id for r in results]
-        if not wait_until(lambda: all(i in self.decisions for i in ids), None, self.node.stopping.is_set, self.node.changed):
+        if not wait_until(lambda: all(i in self.decisions for i in ids), None, self.node.interrupted, self.node.changed):
             raise RuntimeError("stopped while waiting for the experience filter")
         with self.node.lock:
             return np.array([self.decisions.pop(i) for i in ids], dtype=bool)
@@ -231,10 +249,14 @@ class EvolutionNode(SerlNode):
     def __init__(self):
         super().__init__("evolution", {
             "worker_timeout": (5.0, "seconds without a heartbeat after which a rollout worker is lost"),
+            "jobs_in_flight": (4, "jobs sent ahead to each rollout worker before its first result is back"),
             "job_retry": (60.0, "seconds after which a job with no result is sent again, to the same live worker "
                                 "(a lost message; the late duplicate is ignored); 0: never")})
         self.stopping = threading.Event()
-        self.remote_jobs = RemoteExecutor(self, float(self.extra["worker_timeout"]), float(self.extra["job_retry"]))
+        self.aborting = threading.Event()  # a restore: the generation in progress is abandoned
+        self.interrupted = lambda: self.stopping.is_set() or self.aborting.is_set()
+        self.remote_jobs = RemoteExecutor(self, float(self.extra["worker_timeout"]), float(self.extra["job_retry"]),
+                                          int(self.extra["jobs_in_flight"]))
         self.last_report: dict | None = None
         self.learner = RemoteLearner(self)
         self.filter = RemoteFilter(self)
@@ -251,7 +273,7 @@ class EvolutionNode(SerlNode):
         self.subscribe("filter_decisions", self.filter.on_decisions)
         self.subscribe("learner_reports", self.learner.on_report)
         self.subscribe("go_results", self.learner.on_go, {"n_params": s.n_params})
-        self.subscribe("rl_actor", self.learner.on_actor, {"n_params": s.n_params})
+        self.actor_sub = self.subscribe("rl_actor", self.learner.on_actor, {"n_params": s.n_params})
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, self.schemas["diagnostics"].qos_profile())
         self.busy = False
         self.todo: queue.Queue = queue.Queue()
@@ -281,6 +303,13 @@ class EvolutionNode(SerlNode):
             self.send_report(self.last_report)  # asked again for a generation already run: its report was lost
         elif cmd == "checkpoint":
             threading.Thread(target=self._checkpoint, args=(f,), daemon=True).start()
+        elif cmd == "restore" and int(f.get("attempt") or 0) > self.attempt:
+            self.aborting.set()
+            self.see_attempt(int(f["attempt"]))
+            self.todo.put(lambda: self._restore(f))
+        elif cmd == "restore" and self.state == "ready":  # asked again (its ack may be lost)
+            self.send_ack({"node": "evolution", "op": "restore", "generation": f["generation"], "path": f["checkpoint_dir"],
+                           "ok": True, "error": ""})
         elif cmd == "stop":
             self.stop()
 
@@ -292,15 +321,49 @@ class EvolutionNode(SerlNode):
             row["pending_kept"] = ";".join(self.trainer.pending_kept)
             row["workers_lost"] = ";".join(self.remote_jobs.lost)
             row["done"] = int(self.trainer.done)
-            self.last_report = {"generation": st.generation, "row": row}
+            self.last_report = {"generation": st.generation, "row": row, "attempt": self.attempt}
             self.send_report(self.last_report)
             self.state = "ready"
         except RuntimeError as e:
-            if not self.stopping.is_set():
+            if self.aborting.is_set():
+                self.get_logger().warning(f"generation {self.trainer.generation} abandoned: the run goes back to a checkpoint")
+            elif not self.stopping.is_set():
                 self.state = "failed"
                 self.get_logger().error(f"generation failed: {e}")
         finally:
             self.busy = False
+
+    def new_attempt(self, k: int) -> None:
+        """Runs in the executor thread, before any message of the new attempt is handled."""
+        with self.lock:
+            self.remote_jobs.reset()
+            self.learner.reset()
+            self.filter.decisions = {}
+            self.last_report = None
+        # a new subscription gets the new learner's actor (transient local) even if it came before this reset
+        # and was dropped as an old version
+        self.destroy_subscription(self.actor_sub)
+        self._subs = [e for e in self._subs if e[1] is not self.actor_sub]
+        self.actor_sub = self.subscribe("rl_actor", self.learner.on_actor, {"n_params": self.trainer.shapes.n_params})
+
+    def _restore(self, f: dict) -> None:
+        """In the main thread, once the abandoned generation has returned: the checkpoint's loop and evolution."""
+        try:
+            state = torch.load(f["checkpoint_dir"], weights_only=True)["trainer"]
+            self.trainer.load_loop_state(state["loop"])
+            self.trainer.evolution.load_state_dict(state["evolution"])
+            ok, err = self.trainer.generation == int(f["generation"]), ""
+            if not ok:
+                err = f"{f['checkpoint_dir']} holds generation {self.trainer.generation}, not {f['generation']}"
+        except Exception as e:  # report, do not die: the coordinator decides
+            ok, err = False, f"{type(e).__name__}: {e}"
+        self.aborting.clear()
+        self.last_report = None
+        self.state = "ready" if ok else "failed"
+        self.get_logger().warning(f"restored to generation {f['generation']} from {f['checkpoint_dir']} (attempt {self.attempt})"
+                                  if ok else f"restore failed: {err}")
+        self.send_ack({"node": "evolution", "op": "restore", "generation": f["generation"], "path": f["checkpoint_dir"],
+                       "ok": ok, "error": err})
 
     def _checkpoint(self, f: dict) -> None:
         path = Path(f["checkpoint_dir"]) / "evolution.pt"

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..codec import CodecError
 from ..core.experience_filter import filter_accepts
-from ..core.loop import shapes_for
+from ..core.rollout import shapes_for
 from .common import SerlNode, result_from_message, rollout_message, run_node
 
 
@@ -47,9 +47,14 @@ class ExperienceFilterNode(SerlNode):
         self.send_decisions({"generation": generation, "phase": phase, "best_fitness": float(best), "decisions": [
             {"job_id": r.job_id, "index": r.index, "fitness": r.fitness, "accepted": bool(ok)} for r, ok in zip(results, accepted)]})
 
+    def new_attempt(self, k: int) -> None:
+        """The run went back to a checkpoint: the generations in progress are forgotten."""
+        with self.lock:
+            self.evaluations, self.best, self.waiting_opm, self.decided = {}, {}, {}, set()
+
     def on_rollout(self, h: dict, seg: dict) -> None:
         kind, g = h["kind"], int(h["generation"])
-        if kind not in ("evaluate", "opm_basic", "opm_opposite"):
+        if kind not in ("evaluate", "opm_basic", "opm_opposite") or not self.current(h["job_id"], "rollouts"):
             return
         with self.lock:
             if h["job_id"] in self.decided:

@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from ..core.loop import apply_torch_threads, make_learner, shapes_for
-from .common import SerlNode, result_from_message, run_node, wait_until
+from .common import SerlNode, attempt_of, result_from_message, run_node, wait_until
 
 
 class LearnerNode(SerlNode):
@@ -35,10 +35,13 @@ class LearnerNode(SerlNode):
         except ValueError as e:  # device=cuda without a GPU
             self.get_logger().fatal(str(e))
             raise SystemExit(2)
+        self.resumed_generation = 0  # the generation of the checkpoint this process started from
         if self.extra["resume"]:
             state = torch.load(self.extra["resume"], weights_only=True)
             self.core.load_state_dict(state["trainer"]["learner"])
-            self.get_logger().info(f"resumed from {self.extra['resume']}")
+            self.resumed_generation = int(state["trainer"]["loop"]["generation"])
+            self.get_logger().info(f"resumed from {self.extra['resume']} (generation {self.resumed_generation})")
+        self.from_checkpoint = set(self.core.pending)  # accepted trajectories the checkpoint held
         self.rl_results: dict[str, object] = {}
         self.requests: queue.Queue = queue.Queue()
         self.version = 0
@@ -55,16 +58,20 @@ class LearnerNode(SerlNode):
         self.subscribe("learner_requests", self.on_request)
         self.subscribe("go_requests", self.on_go_request, {"n_params": self.shapes.n_params})
         self._stop = threading.Event()
+        self._interrupt = threading.Event()  # a restore: abandon the request in progress
+        self.served = False  # a train or GO request done: this process is past the checkpoint it started from
         self.publish_actor(generation=0)
         self.state = "ready"
 
     # ------------------------------------------------------------ data in
     def on_rollout(self, h: dict, seg: dict) -> None:
-        if h["kind"] in ("rl", "rl_eval"):
+        if h["kind"] in ("rl", "rl_eval") and self.current(h["job_id"], "rollouts"):
             with self.lock:
                 self.rl_results.setdefault(h["job_id"], result_from_message(h, seg))
 
     def on_kept(self, h: dict, seg: dict) -> None:
+        if not self.current(h["job_id"], "kept"):
+            return
         # OPM trials of generation g are expected by the train request of g + 1, which may arrive first
         if h["generation"] < self.last_train_gen - 1:
             return self.drop_stale("kept", f"generation {h['generation']}; last training {self.last_train_gen}")
@@ -72,12 +79,17 @@ class LearnerNode(SerlNode):
             self.core.queue_population(result_from_message(h, seg))
 
     def on_request(self, f: dict) -> None:
+        if not self.current(f["request_id"], "learner_requests"):
+            return
         if f["generation"] <= self.last_train_gen:  # one train request per generation
             return self.drop_stale("learner_requests", f"generation {f['generation']}; last training {self.last_train_gen}")
         self.last_train_gen = int(f["generation"])
+        self.trace("train_in", f["request_id"])
         self.requests.put(("train", f))
 
     def on_go_request(self, h: dict, seg: dict) -> None:
+        if not self.current(h["request_id"], "go_requests"):
+            return
         if h["generation"] < self.last_train_gen:
             return self.drop_stale("go_requests", f"generation {h['generation']}; last training {self.last_train_gen}")
         self.requests.put(("go", (h, seg)))
@@ -85,6 +97,27 @@ class LearnerNode(SerlNode):
     def on_command(self, f: dict) -> None:
         if f["command"] in ("checkpoint", "stop"):  # in order, after the requests already queued
             self.requests.put((f["command"], f))
+        elif f["command"] == "restore":
+            self.see_attempt(int(f.get("attempt") or 0))
+            self._interrupt.set()  # a request of the abandoned attempt may be waiting for data that never comes
+            self.requests.put(("restore", f))
+
+    def new_attempt(self, k: int) -> None:
+        """The run went back to a checkpoint (the one this process started from): what arrived for the
+        abandoned generations goes; what the checkpoint held stays."""
+        with self.lock:
+            self.rl_results = {j: r for j, r in self.rl_results.items() if attempt_of(j) >= k}
+            self.core.pending = {j: r for j, r in self.core.pending.items() if j in self.from_checkpoint or attempt_of(j) >= k}
+
+    def _restore(self, f: dict) -> None:
+        self._interrupt.clear()
+        self.last_train_gen = int(f["generation"])
+        ok = self.resumed_generation == int(f["generation"]) and not self.served
+        err = "" if ok else (f"this learner started from generation {self.resumed_generation}" +
+                             (" and has trained since" if self.served else f", not {f['generation']}") +
+                             f": start it again with -p resume:={f['checkpoint_dir']}")
+        self.send_ack({"node": "learner", "op": "restore", "generation": f["generation"], "path": f["checkpoint_dir"],
+                       "ok": ok, "error": err})
 
     def publish_actor(self, generation: int) -> None:
         self.send_actor({"version": self.version, "updates": self.core.td3.total_updates, "generation": generation},
@@ -96,8 +129,9 @@ class LearnerNode(SerlNode):
             with self.lock:
                 return all(j in self.rl_results for j in expect_rl) and not self.core.missing(expect_kept)
 
-        while not wait_until(ready, 10.0, self._stop.is_set, self.changed):
-            if self._stop.is_set():
+        stop = lambda: self._stop.is_set() or self._interrupt.is_set()  # noqa: E731
+        while not wait_until(ready, 10.0, stop, self.changed):
+            if stop():
                 return False
             with self.lock:
                 self.get_logger().warning(
@@ -105,8 +139,10 @@ class LearnerNode(SerlNode):
         return True
 
     def _train(self, f: dict) -> None:
+        self.trace("train_start", f["request_id"])
         if not self._wait_for(f["expect_rl"], f["expect_kept"]):
             return
+        self.trace("train_data", f["request_id"])
         with self.lock:
             self.core.add_rl([self.rl_results.pop(j) for j in f["expect_rl"]])
             g = int(f["generation"])
@@ -124,6 +160,7 @@ class LearnerNode(SerlNode):
                 self.counters["updates_since_report"] = self.counters.get("updates_since_report", 0) + self.owed
             self.owed = owed
             rep = self.core.report(self.counters.pop("updates_since_report", 0), self.t_frac, float("nan"))
+        self.trace("train_done", f["request_id"])
         self.version += 1
         self.publish_actor(int(f["generation"]))
         self.send_report({"request_id": f["request_id"], "op": "train", "generation": f["generation"], "updates": rep.updates,
@@ -132,9 +169,11 @@ class LearnerNode(SerlNode):
                           "total_updates": self.core.td3.total_updates})
 
     def _go(self, h: dict, seg: dict) -> None:
+        self.trace("go_start", h["request_id"])
         params = self.core.gradient_optimize(seg["params"].reshape(-1))
         self.send_go({"request_id": h["request_id"], "generation": h["generation"], "index": h["index"], "mean_q": None},
                      {"params": params})
+        self.trace("go_done", h["request_id"])
 
     def _checkpoint(self, f: dict) -> None:
         if not self._wait_for([], f.get("expect_kept") or []):
@@ -166,19 +205,25 @@ class LearnerNode(SerlNode):
                     self.counters["updates_since_report"] = self.counters.get("updates_since_report", 0) + n
                 continue
             self.state = f"busy: {what}"
-            if what == "train":
+            if what in ("train", "go") and attempt_of((f if what == "train" else f[0])["request_id"]) < self.attempt:
+                pass  # queued before a restore: abandoned
+            elif what == "train":
+                self.served = True
                 self._train(f)
             elif what == "go":
+                self.served = True
                 self._go(*f)
             elif what == "checkpoint":
                 self._checkpoint(f)
+            elif what == "restore":
+                self._restore(f)
             elif what == "stop":
                 self.stop()
             self.state = "ready"
 
     def health(self) -> dict:
         return {"total_updates": self.core.td3.total_updates, "rb_rl": len(self.core.rb_rl), "rb_pop": len(self.core.rb_pop),
-                "owed": self.owed, "mode": self.mode}
+                "owed": self.owed, "mode": self.mode, "resumed_generation": self.resumed_generation}
 
     def shutdown(self) -> None:
         self._stop.set()

@@ -10,8 +10,7 @@ import queue
 import threading
 
 from ..core.envs import make_env
-from ..core.loop import shapes_for
-from ..core.rollout import EpisodeKind, Job, run_job
+from ..core.rollout import EpisodeKind, Job, run_job, shapes_for
 from .common import SerlNode, rollout_message, run_node
 
 
@@ -34,14 +33,26 @@ class RolloutWorker(SerlNode):
         self.state = "ready"
 
     def on_job(self, h: dict, seg: dict) -> None:
-        if h["worker"] != self.get_name() or h["job_id"] in self.pending:
+        if h["worker"] != self.get_name() or h["job_id"] in self.pending or not self.current(h["job_id"], "jobs"):
             return
+        self.trace("job_in", h["job_id"])
         if h["generation"] < self.newest:
             return self.drop_stale("jobs", f"job {h['job_id']} of generation {h['generation']}; newest {self.newest}")
         self.newest = h["generation"]
         self.pending.add(h["job_id"])
         self.jobs.put(Job(h["job_id"], int(h["seed"]), int(h["generation"]), EpisodeKind[h["kind"].upper()], int(h["index"]),
                           int(h["episodes"]), float(h["noise"]), seg["params"].reshape(-1), int(h["seed_generation"])))
+
+    def new_attempt(self, k: int) -> None:
+        """The run went back to a checkpoint: queued jobs of earlier attempts are dropped unrun (the one running
+        still reports; its result is stale to everyone) and generations count again from the checkpoint."""
+        while True:
+            try:
+                job = self.jobs.get_nowait()
+            except queue.Empty:
+                break
+            self.pending.discard(job.job_id)
+        self.newest = 0
 
     def _work(self) -> None:
         while not self._stop.is_set():
@@ -50,8 +61,11 @@ class RolloutWorker(SerlNode):
             except queue.Empty:
                 continue
             self.state = f"running {job.job_id}"
+            self.trace("run", job.job_id)
             r = run_job(self.env, job, self.shapes)
+            self.trace("ran", job.job_id)
             self.send_rollout(*rollout_message(r, self.get_name()))
+            self.trace("result_out", job.job_id)
             self.pending.discard(job.job_id)
             self.counters["jobs_done"] += 1
             self.counters["frames"] += r.frames
