@@ -240,9 +240,9 @@ def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None,
     try:
         node = factory()
         node.listen_to_control()
-        # One thread runs every callback (each only decodes, checks and stores). rclpy's MultiThreadedExecutor
-        # busy-loops while a callback of a mutually exclusive group runs and fights that callback for the GIL:
-        # measured here, it made a job's round trip 50-600 ms and strict runs 1.5x slower (docs/system.md).
+        # One thread runs every callback (each only decodes, checks and stores). With rclpy's
+        # MultiThreadedExecutor an evolution node that only waited for results used most of a core, and a
+        # job's median round trip was 116 ms against 26 ms now (docs/system.md, "One executor thread").
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         node.executor_ref = executor
@@ -292,8 +292,8 @@ def with_attempt(ident: str, k: int) -> str:
 
 class Trace:
     """`SERL_ROS_TRACE=DIR`: every node appends `time event id` lines (time.time(), one file per node) at the
-    points a message passes, so `benchmarks/trace_report.py` can split a round trip into transport, queueing
-    and work. Off (one attribute test per event) unless the variable is set."""
+    points a message passes, so `benchmarks/bench_nodes.py` can split a round trip into transport, queueing
+    and work (docs/system.md lists the events). Off (one attribute test per event) unless the variable is set."""
 
     def __init__(self, node_name: str):
         d = os.environ.get("SERL_ROS_TRACE", "")

@@ -101,7 +101,7 @@ class Coordinator(SerlNode):
         self.send_status = self.publisher("status")
         self.send_metrics = self.publisher("metrics")
         self.reports: dict[int, dict] = {}
-        self.acks: dict[tuple[str, int], dict] = {}
+        self.acks: dict[tuple[str, int, str], dict] = {}  # (node, generation, op)
         self.seen: dict[str, float] = {}
         self.matched_nodes: dict[str, bool] = {}
         self.node_values: dict[str, dict[str, str]] = {}  # each node's last heartbeat key/values

@@ -182,7 +182,12 @@ class RemoteLearner:
     def add_rl(self, results: list) -> None:
         self.expect_rl = [r.job_id for r in results]
 
+    def _check(self) -> None:
+        if self.node.interrupted():  # a restore began: nothing more goes out for the abandoned generation
+            raise RuntimeError("stopped before asking the learner")
+
     def train(self, frames: int, t_frac: float, expect_kept: list[str] = ()) -> TrainReport:
+        self._check()
         self.n += 1
         rid = with_attempt(f"train-{self.node.trainer.generation}-{self.n}", self.node.attempt)
         self.waiting_for = rid
@@ -200,6 +205,7 @@ class RemoteLearner:
                            math.nan if loss is None else float(loss), int(f["rb_rl"]), int(f["rb_pop"]))
 
     def gradient_optimize_many(self, requests: list[tuple[int, np.ndarray]]) -> list[np.ndarray]:
+        self._check()
         g = self.node.trainer.generation
         ids = []
         for j, params in requests:
