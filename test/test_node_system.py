@@ -297,6 +297,13 @@ def test_pause_checkpoint_resume_stop_services(tmp_path):
     assert not leftover_processes(ns)
 
 
+def kill_learner(ns: str) -> None:
+    """SIGKILL the run's one learner process (found by its namespace and node name on the command line)."""
+    learners = [int(p.split(":")[0]) for p in leftover_processes(ns) if "__node:=learner" in p]
+    assert len(learners) == 1, leftover_processes(ns)
+    os.kill(learners[0], signal.SIGKILL)
+
+
 def test_learner_killed_is_restarted_from_the_last_checkpoint(reference, tmp_path):
     """SIGKILL the learner of a coordinator that spawned its children: every node goes back to the last
     checkpoint, a new learner starts from it, and the run ends with the same metrics as serl-train."""
@@ -308,9 +315,7 @@ def test_learner_killed_is_restarted_from_the_last_checkpoint(reference, tmp_pat
     proc = launch(coord, tmp_path / "run.out", {**os.environ})
     try:
         wait_rows(run, 2)
-        learners = [int(p.split(":")[0]) for p in leftover_processes(ns) if "__node:=learner" in p]
-        assert len(learners) == 1, leftover_processes(ns)
-        os.kill(learners[0], signal.SIGKILL)
+        kill_learner(ns)
         out = finish(proc)
     finally:
         stop_process_group(proc)
@@ -331,9 +336,7 @@ def test_learner_restarted_by_hand_continues_the_run(reference, tmp_path):
     extra = []
     try:
         wait_rows(run, 2)
-        learners = [int(p.split(":")[0]) for p in leftover_processes(ns) if "__node:=learner" in p]
-        assert len(learners) == 1, leftover_processes(ns)
-        os.kill(learners[0], signal.SIGKILL)
+        kill_learner(ns)
         coordinator_out = Path(f"{run}.out")
         deadline = time.time() + 60
         while "start the learner again from the checkpoint" not in coordinator_out.read_text(errors="replace"):

@@ -314,8 +314,7 @@ class EvolutionNode(SerlNode):
             self.see_attempt(int(f["attempt"]))
             self.todo.put(lambda: self._restore(f))
         elif cmd == "restore" and self.state == "ready":  # asked again (its ack may be lost)
-            self.send_ack({"node": "evolution", "op": "restore", "generation": f["generation"], "path": f["checkpoint_dir"],
-                           "ok": True, "error": ""})
+            self._restore_ack(f, True, "")
         elif cmd == "stop":
             self.stop()
 
@@ -368,6 +367,9 @@ class EvolutionNode(SerlNode):
         self.state = "ready" if ok else "failed"
         self.get_logger().warning(f"restored to generation {f['generation']} from {f['checkpoint_dir']} (attempt {self.attempt})"
                                   if ok else f"restore failed: {err}")
+        self._restore_ack(f, ok, err)
+
+    def _restore_ack(self, f: dict, ok: bool, err: str) -> None:
         self.send_ack({"node": "evolution", "op": "restore", "generation": f["generation"], "path": f["checkpoint_dir"],
                        "ok": ok, "error": err})
 
