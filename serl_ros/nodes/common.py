@@ -105,6 +105,7 @@ class SerlNode(Node):
         """Called by run_node once the node is fully built: from now on `control` commands reach it."""
         if self.ROLE != "coordinator":
             self.subscribe("control", self.on_command)
+        self.trace("built")
 
     def on_command(self, f: dict) -> None:
         """`control` from the coordinator; every node obeys `stop` and `restore` (subclasses handle the rest)."""
@@ -188,6 +189,7 @@ class SerlNode(Node):
     def _early_heartbeat(self) -> None:
         self._heartbeat()
         if self._early is not None and self.matched():
+            self.trace("matched")
             self._early.cancel()
             self._early = None
 
@@ -290,6 +292,16 @@ def with_attempt(ident: str, k: int) -> str:
     return f"{ident}.r{k}" if k else ident
 
 
+def _process_start() -> float:
+    """time.time() at which this process started (Linux: /proc), for start-up traces; now where unknown."""
+    try:
+        ticks = int(open("/proc/self/stat").read().rsplit(")", 1)[1].split()[19])
+        uptime = float(open("/proc/uptime").read().split()[0])
+        return time.time() - (uptime - ticks / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError):
+        return time.time()
+
+
 class Trace:
     """`SERL_ROS_TRACE=DIR`: every node appends `time event id` lines (time.time(), one file per node) at the
     points a message passes, so `benchmarks/bench_nodes.py` can split a round trip into transport, queueing
@@ -298,6 +310,9 @@ class Trace:
     def __init__(self, node_name: str):
         d = os.environ.get("SERL_ROS_TRACE", "")
         self.f = open(os.path.join(d, f"{node_name}.trace"), "a", buffering=1 << 16) if d else None
+        if self.f is not None:  # start-up: when this process began (from /proc), and when its node began
+            self.f.write(f"{_process_start():.6f} process\n")
+            self("node")
 
     def __call__(self, event: str, ident: str = "") -> None:
         if self.f is not None:
