@@ -32,11 +32,12 @@ cleanup() {
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 common=(--ros-args --params-file "$params" -p "namespace:=$ns" -r "__ns:=$ns" -p "sync_mode:=$mode")
-# one thread for every BLAS/OpenMP pool but the strict learner's and evolution's (as the coordinator's spawn does)
+# one thread for every BLAS/OpenMP pool but the learner's and the strict evolution's (as the coordinator's
+# spawn does; the async learner picks its threads chunk by chunk, serl_ros/core/cores.py)
 one=(env OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1)
 for node in learner experience_filter evolution; do
   pre=("${one[@]}")
-  if [[ "$node" != experience_filter && "$mode" == strict ]]; then pre=(); fi
+  if [[ "$node" == learner || ( "$node" == evolution && "$mode" == strict ) ]]; then pre=(); fi
   "${pre[@]}" "$repo/scripts/ros2run" serl_ros "$node" "${common[@]}" -r "__node:=$node" >"$logs/$node.log" 2>&1 &
   pids+=($!)
 done

@@ -360,3 +360,63 @@ def test_learner_restarted_by_hand_continues_the_run(reference, tmp_path):
     assert proc.returncode == 0, out[-3000:]
     assert "continuing with a new learner" in out, out[-3000:]
     same_run(algorithmic(rows(run)), expected, run)
+
+
+def test_lost_messages_are_asked_for_again(reference, tmp_path):
+    """Messages lost on the way (SERL_ROS_LOSE drops the first matching copy in the named node, as a network
+    would): a job before its worker (evolution sends it again after job_retry), a result before evolution
+    (sent again; the worker runs the finished job again, the filter ignores the second copy), a generation
+    report before the coordinator (it asks again; evolution resends the report without running the
+    generation twice) and the learner's checkpoint ack (the coordinator asks again). The run ends with the
+    same metrics as serl-train."""
+    _, expected = reference
+    params = params_file(tmp_path / "params.yaml", job_retry=2.0, command_retry=2.0)
+    run = tmp_path / "run"
+    ns = f"/lost_{os.getpid()}"
+    lose = ("rollout_worker_1@jobs:job_id=g2-evaluate-1,evolution@rollouts:job_id=g3-evaluate-2,"
+            "coordinator@generation_reports:generation=2,coordinator@checkpoint_acks:node=learner")
+    env = {**os.environ, "SERL_NS": ns, "SERL_ROS_LOSE": lose}
+    proc = launch([str(REPO / "test" / "run_system.sh"), str(params), str(run), "1", "strict"], Path(f"{run}.out"), env)
+    try:
+        out = finish(proc)
+    finally:
+        stop_process_group(proc)
+    assert proc.returncode == 0, out[-3000:]
+    logs = {n: (tmp_path / "run.logs" / f"{n}.log").read_text(errors="replace") for n in ("evolution", "rollout_worker_1")}
+    assert "lost the first jobs message with job_id=g2-evaluate-1" in logs["rollout_worker_1"]
+    assert "lost the first rollouts message with job_id=g3-evaluate-2" in logs["evolution"]
+    for job in ("g2-evaluate-1", "g3-evaluate-2"):
+        assert f"no result for job {job} from rollout_worker_1 after 2 s: sent again" in logs["evolution"], logs["evolution"][-2000:]
+    assert "no report of generation 2 after 2 s and evolution is not running it: asked again" in out, out[-3000:]
+    assert "no answer from ['learner'] after 2 s: asked again" in out, out[-3000:]
+    same_run(algorithmic(rows(run)), expected, run)
+    assert (run / "checkpoint.pt").exists()
+    assert not leftover_processes(ns)
+
+
+def test_lose_once_rules(monkeypatch):
+    """SERL_ROS_LOSE: rules for this node (or every node) drop the first matching message only; a spec that
+    does not parse is an error that names the variable and the form."""
+    from serl_ros.nodes.common import LoseOnce
+
+    class Log:
+        def __init__(self):
+            self.lines = []
+
+        def warning(self, s):
+            self.lines.append(s)
+
+    monkeypatch.setenv("SERL_ROS_LOSE", "evolution@rollouts:job_id=g3-evaluate-2, jobs:generation=2,learner@kept:job_id=x")
+    lose, log = LoseOnce.from_env("evolution"), Log()
+    assert lose.rules == [("rollouts", "job_id", "g3-evaluate-2"), ("jobs", "generation", "2")]
+    assert not lose("rollouts", {"job_id": "g3-evaluate-1"}, log)
+    assert lose("rollouts", {"job_id": "g3-evaluate-2"}, log)
+    assert not lose("rollouts", {"job_id": "g3-evaluate-2"}, log)  # the second copy passes
+    assert lose("jobs", {"generation": 2}, log) and not lose("jobs", {"generation": 2}, log)
+    assert len(log.lines) == 2 and "SERL_ROS_LOSE" in log.lines[0]
+    assert LoseOnce.from_env("rollout_worker_1").rules == [("jobs", "generation", "2")]
+    monkeypatch.setenv("SERL_ROS_LOSE", "rollouts=g3")
+    with pytest.raises(ValueError, match=r"SERL_ROS_LOSE=.*\[node@\]topic:field=value"):
+        LoseOnce.from_env("evolution")
+    monkeypatch.delenv("SERL_ROS_LOSE")
+    assert LoseOnce.from_env("evolution").rules == []

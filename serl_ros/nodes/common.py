@@ -76,6 +76,11 @@ class SerlNode(Node):
         self._pubs: list[tuple[str, Any, list[str]]] = []  # (schema, publisher, subscriber roles it must reach)
         self._subs: list[tuple[str, Any, list[str]]] = []  # (schema, subscription, publisher roles it must hear)
         self.trace = Trace(self.get_name())
+        try:
+            self._lose = LoseOnce.from_env(self.get_name())
+        except ValueError as e:
+            self.get_logger().fatal(str(e))
+            raise SystemExit(2)
         self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", self.schemas["diagnostics"].qos_profile())
         self.create_timer(float(self.extra["heartbeat_period"]), self._heartbeat)
         # until discovery is complete, heartbeats go out every 0.1 s: the run starts as soon as all have matched
@@ -143,9 +148,12 @@ class SerlNode(Node):
             try:
                 if s.is_multiarray:
                     header, segments = decode(s, msg, dims)
-                    callback(header, segments)
+                    if not self._lose(name, header, self.get_logger()):
+                        callback(header, segments)
                 else:
-                    callback(decode_json(s, msg))
+                    fields = decode_json(s, msg)
+                    if not self._lose(name, fields, self.get_logger()):
+                        callback(fields)
             except CodecError as e:
                 self.drop(name, e)
             self.notify()
@@ -300,6 +308,39 @@ def _process_start() -> float:
         return time.time() - (uptime - ticks / os.sysconf("SC_CLK_TCK"))
     except (OSError, ValueError):
         return time.time()
+
+
+class LoseOnce:
+    """`SERL_ROS_LOSE="[node@]topic:field=value,..."`: fault injection for tests of the lost-message paths.
+    The first message on `topic` whose decoded `field` equals `value` is dropped as if the network had lost it,
+    in every node (or only in `node`), with one warning line; later copies pass. Unset: never drops."""
+
+    def __init__(self, rules: list[tuple[str, str, str]]):
+        self.rules = rules  # (topic, field, value) still to fire
+
+    @classmethod
+    def from_env(cls, node_name: str) -> "LoseOnce":
+        spec = os.environ.get("SERL_ROS_LOSE", "").strip()
+        rules = []
+        for item in filter(None, (x.strip() for x in spec.split(","))):
+            who, _, rule = item.rpartition("@")
+            topic, _, cond = rule.partition(":")
+            field, eq, value = cond.partition("=")
+            if not (topic and field and eq):
+                raise ValueError(f"SERL_ROS_LOSE={spec!r}: {item!r} is not [node@]topic:field=value "
+                                 "(e.g. rollout_worker_1@jobs:job_id=g2-evaluate-3); fix or unset it")
+            if not who or who == node_name:
+                rules.append((topic, field, value))
+        return cls(rules)
+
+    def __call__(self, topic: str, fields: dict, logger) -> bool:
+        for rule in self.rules:
+            t, field, value = rule
+            if t == topic and str(fields.get(field)) == value:
+                self.rules.remove(rule)
+                logger.warning(f"SERL_ROS_LOSE: lost the first {topic} message with {field}={value} (fault injection)")
+                return True
+        return False
 
 
 class Trace:

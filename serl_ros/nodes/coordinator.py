@@ -37,7 +37,6 @@ from .common import SerlNode, run_node, wait_until
 
 STATEFUL = ("evolution", "learner")
 REQUIRED = ("evolution", "learner", "experience_filter")
-COMMAND_RETRY = 10.0  # seconds: run_generation is sent again while its report has not come
 
 
 def _die_with_parent() -> None:
@@ -51,8 +50,9 @@ def _die_with_parent() -> None:
 def single_thread_env(exe: str, sync_mode: str, torch_threads: int) -> dict[str, str]:
     """Thread pools for a child. The nodes share the machine's cores: idle BLAS/OpenMP threads that spin in one
     process slow down the others badly on 2 cores. In strict mode the learner and evolution (whose torch work
-    runs while the others wait) keep the configured `torch_threads` (0 = all cores)."""
-    if exe in ("learner", "evolution") and sync_mode == "strict" and torch_threads != 1:
+    runs while the others wait) keep the configured `torch_threads` (0 = all cores); in async mode the learner
+    picks its thread count chunk by chunk (core/cores.py), up to `torch_threads`."""
+    if (exe == "learner" or (exe == "evolution" and sync_mode == "strict")) and torch_threads != 1:
         return {}
     return {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -68,6 +68,8 @@ class Coordinator(SerlNode):
             "heartbeat_timeout": (5.0, "seconds without a heartbeat after which a node is reported stale"),
             "start_timeout": (120.0, "seconds to wait for the nodes of the run to appear"),
             "generation_timeout": (0.0, "fail the run when one generation takes longer than this many seconds (0: no limit)"),
+            "command_retry": (10.0, "seconds after which run_generation, checkpoint or restore is sent again while its "
+                                    "answer has not come (the command or the answer may be lost)"),
         })
         x = self.extra
         if x["sync_mode"] not in ("strict", "async"):
@@ -77,6 +79,10 @@ class Coordinator(SerlNode):
             self.get_logger().fatal(f"parameter 'workers' = {x['workers']}: must be >= 1")
             raise SystemExit(2)
         self.timeout = float(x["heartbeat_timeout"])
+        self.retry = float(x["command_retry"])
+        if not self.retry > 0:
+            self.get_logger().fatal(f"parameter 'command_retry' = {x['command_retry']}: must be > 0 (seconds)")
+            raise SystemExit(2)
         # the run directory (created, or continued with resume:=DIR)
         try:
             if x["resume"]:
@@ -254,11 +260,17 @@ class Coordinator(SerlNode):
         g = self.generation
         d = self.run.path / ".checkpoint_parts" / f"gen-{g:06d}"
         pending = [k for k in (self.reports.get(g, {}).get("pending_kept") or "").split(";") if k]
-        self.send_control({"command": "checkpoint", "generation": g, "checkpoint_dir": str(d), "expect_kept": pending})
-        if not wait_until(lambda: all((n, g, "checkpoint") in self.acks for n in STATEFUL), 120.0, self.learner_lost, self.changed):
-            missing = [n for n in STATEFUL if (n, g, "checkpoint") not in self.acks]
-            self.get_logger().error(f"checkpoint of generation {g}: no answer from {missing}")
-            return False
+        command = {"command": "checkpoint", "generation": g, "checkpoint_dir": str(d), "expect_kept": pending}
+        self.send_control(command)
+        missing = lambda: [n for n in STATEFUL if (n, g, "checkpoint") not in self.acks]  # noqa: E731
+        deadline = time.monotonic() + 120.0
+        while not wait_until(lambda: not missing(), self.retry, self.learner_lost, self.changed):
+            if self.learner_lost() or time.monotonic() > deadline:
+                self.get_logger().error(f"checkpoint of generation {g}: no answer from {missing()}")
+                return False
+            self.get_logger().warning(f"checkpoint of generation {g}: no answer from {missing()} after "
+                                      f"{self.retry:g} s: asked again")  # the command or an answer was lost
+            self.send_control(command)
         bad = [self.acks[(n, g, "checkpoint")] for n in STATEFUL if not self.acks[(n, g, "checkpoint")]["ok"]]
         if bad:
             self.get_logger().error(f"checkpoint of generation {g} failed: {bad}")
@@ -336,11 +348,11 @@ class Coordinator(SerlNode):
         self.get_logger().warning(f"restored to generation {c}; continuing with a new learner (pid {self.learner_pid})")
 
     def wait_ack(self, node: str, c: int, restore: dict) -> None:
-        """The node's answer to `restore` (asked again every COMMAND_RETRY s); a refusal ends the run."""
+        """The node's answer to `restore` (asked again every `command_retry` s); a refusal ends the run."""
         key = (node, c, "restore")
         self.acks.pop(key, None)
         deadline = time.monotonic() + float(self.extra["start_timeout"])
-        while not wait_until(lambda: key in self.acks, COMMAND_RETRY, self.stop_asked.is_set, self.changed):
+        while not wait_until(lambda: key in self.acks, self.retry, self.stop_asked.is_set, self.changed):
             if self.stop_asked.is_set() or time.monotonic() > deadline:
                 raise RuntimeError(f"{node} did not confirm the restore to generation {c}; continue with resume:={self.run.path}")
             self.send_control(restore)
@@ -385,8 +397,11 @@ class Coordinator(SerlNode):
             started = asked = time.monotonic()
             limit = float(self.extra["generation_timeout"])
             while not wait_until(lambda: g in self.reports, 1.0, cond=self.changed):
-                if time.monotonic() - asked > COMMAND_RETRY:  # the command or the report may be lost: ask again
-                    asked = time.monotonic()                   # (evolution runs a generation once, resends its report)
+                running = self.node_values.get("evolution", {}).get("state") == f"generation {g}"  # its heartbeat
+                if time.monotonic() - asked > self.retry and not running:  # the command or the report was lost:
+                    asked = time.monotonic()  # ask again (evolution runs a generation once and resends its report)
+                    self.get_logger().warning(f"no report of generation {g} after {self.retry:g} s and evolution is "
+                                              "not running it: asked again")
                     self.send_control({"command": "run_generation", "generation": g, "checkpoint_dir": ""})
                 if limit and time.monotonic() - started > limit:
                     raise RuntimeError(f"generation {g} took more than generation_timeout = {limit:.0f} s (node logs in "

@@ -288,11 +288,7 @@ class EvolutionNode(SerlNode):
     def main_loop(self) -> None:
         """Generations in the main thread (torch is much slower outside it); ROS spins beside (run_node)."""
         while not self.stopping.is_set():
-            try:
-                job = self.todo.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            job()
+            self.todo.get()()  # blocks: an idle node wakes for nothing (shutdown puts a no-op)
 
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
@@ -390,6 +386,7 @@ class EvolutionNode(SerlNode):
 
     def shutdown(self) -> None:
         self.stopping.set()
+        self.todo.put(lambda: None)
 
 
 def main(args=None) -> int:

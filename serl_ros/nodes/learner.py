@@ -17,6 +17,7 @@ from pathlib import Path
 
 import torch
 
+from ..core.cores import CoreShare
 from ..core.loop import apply_torch_threads, make_learner, shapes_for
 from .common import SerlNode, attempt_of, result_from_message, run_node, wait_until
 
@@ -28,6 +29,9 @@ class LearnerNode(SerlNode):
     def __init__(self):
         super().__init__("learner", {"sync_mode": ("strict", "strict (reproduces serl-train) or async (trains while workers roll out)")})
         self.mode = str(self.extra["sync_mode"])
+        # strict: a fixed thread count (results equal serl-train's); async: as many as the cores nothing else
+        # wants, chunk by chunk (the workers roll out meanwhile; see core/cores.py)
+        self.share = CoreShare(self.cfg.torch_threads) if self.mode == "async" else None
         apply_torch_threads(self.cfg)
         self.shapes = shapes_for(self.cfg)
         try:
@@ -156,8 +160,7 @@ class LearnerNode(SerlNode):
             # bounded lag: what earlier requests still owe is trained now; this request's updates run in the
             # background while the next generation rolls out (at most one generation behind)
             if self.owed:
-                self.core.run_updates(self.owed, self.t_frac)
-                self.counters["updates_since_report"] = self.counters.get("updates_since_report", 0) + self.owed
+                self._background(self.owed)
             self.owed = owed
             rep = self.core.report(self.counters.pop("updates_since_report", 0), self.t_frac, float("nan"))
         self.trace("train_done", f["request_id"])
@@ -170,6 +173,8 @@ class LearnerNode(SerlNode):
 
     def _go(self, h: dict, seg: dict) -> None:
         self.trace("go_start", h["request_id"])
+        if self.share is not None:
+            self.share.adjust()
         params = self.core.gradient_optimize(seg["params"].reshape(-1))
         self.send_go({"request_id": h["request_id"], "generation": h["generation"], "index": h["index"], "mean_q": None},
                      {"params": params})
@@ -179,8 +184,7 @@ class LearnerNode(SerlNode):
         if not self._wait_for([], f.get("expect_kept") or []):
             return
         if self.owed:  # async: the frames reported so far are trained on before the state is kept
-            self.core.run_updates(self.owed, self.t_frac)
-            self.owed = 0
+            self._background(self.owed)
         path = Path(f["checkpoint_dir"]) / "learner.pt"
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -196,13 +200,13 @@ class LearnerNode(SerlNode):
         """Requests in arrival order, in the main thread (see run_node); async: background updates between."""
         while not self._stop.is_set():
             try:
-                what, f = self.requests.get(timeout=0.01 if self.owed else 0.1)
+                # blocks when nothing is owed: an idle learner wakes for nothing (shutdown puts "wake")
+                what, f = self.requests.get_nowait() if self.owed else self.requests.get()
             except queue.Empty:
                 if self.owed:  # async: train in the background between requests
-                    n = min(self.owed, self.CHUNK)
-                    self.core.run_updates(n, self.t_frac)
-                    self.owed -= n
-                    self.counters["updates_since_report"] = self.counters.get("updates_since_report", 0) + n
+                    self._background(min(self.owed, self.CHUNK))
+                continue
+            if what == "wake":
                 continue
             self.state = f"busy: {what}"
             if what in ("train", "go") and attempt_of((f if what == "train" else f[0])["request_id"]) < self.attempt:
@@ -221,12 +225,26 @@ class LearnerNode(SerlNode):
                 self.stop()
             self.state = "ready"
 
+    def _background(self, n: int) -> None:
+        """async: n of the updates owed, CHUNK at a time, each chunk with the torch threads the cores allow."""
+        while n > 0:
+            k = min(n, self.CHUNK)
+            self.share.adjust()
+            self.core.run_updates(k, self.t_frac)
+            self.owed -= k
+            n -= k
+            self.counters["updates_since_report"] = self.counters.get("updates_since_report", 0) + k
+
     def health(self) -> dict:
-        return {"total_updates": self.core.td3.total_updates, "rb_rl": len(self.core.rb_rl), "rb_pop": len(self.core.rb_pop),
-                "owed": self.owed, "mode": self.mode, "resumed_generation": self.resumed_generation}
+        h = {"total_updates": self.core.td3.total_updates, "rb_rl": len(self.core.rb_rl), "rb_pop": len(self.core.rb_pop),
+             "owed": self.owed, "mode": self.mode, "resumed_generation": self.resumed_generation}
+        if self.share is not None:  # async: chunks of updates run at each torch thread count so far
+            h["chunks_by_threads"] = " ".join(f"{t}:{c}" for t, c in sorted(self.share.history.items()))
+        return h
 
     def shutdown(self) -> None:
         self._stop.set()
+        self.requests.put(("wake", None))
 
 
 def main(args=None) -> int:

@@ -51,15 +51,17 @@ class RolloutWorker(SerlNode):
                 job = self.jobs.get_nowait()
             except queue.Empty:
                 break
+            if job is None:  # stopping
+                self.jobs.put(None)
+                break
             self.pending.discard(job.job_id)
         self.newest = 0
 
     def _work(self) -> None:
         while not self._stop.is_set():
-            try:
-                job = self.jobs.get(timeout=0.1)
-            except queue.Empty:
-                continue
+            job = self.jobs.get()  # blocks: an idle worker wakes for nothing (None: stopping)
+            if job is None:
+                break
             self.state = f"running {job.job_id}"
             self.trace("run", job.job_id)
             r = run_job(self.env, job, self.shapes)
@@ -76,6 +78,7 @@ class RolloutWorker(SerlNode):
 
     def shutdown(self) -> None:
         self._stop.set()
+        self.jobs.put(None)
 
 
 def main(args=None) -> int:

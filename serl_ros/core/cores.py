@@ -1,0 +1,81 @@
+"""Torch threads for a process that shares the machine's cores with other busy processes.
+
+Two torch (OpenMP) threads on two cores run TD3 updates about 1.35x faster than one thread, but when another
+process is running at the same time they collapse: each of the many small parallel regions of an update
+waits at a barrier for the thread that the scheduler took off its core (measured here: 229 updates/s with
+2 threads alone, 27 with a rollout beside them, 142 with 1 thread beside it). `CoreShare` picks, before each
+chunk of work, as many threads as there are cores that nothing else wants: the machine's runnable threads
+(/proc/stat `procs_running`) less this process's own running ones (/proc/self/task/*/stat), clamped to
+[1, max_threads].
+
+Only for work whose result may depend on the thread count (the async learner): a float reduction split over
+another number of threads can round differently, so strict mode keeps a fixed count.
+"""
+
+from __future__ import annotations
+
+import os
+
+
+def _procs_running() -> int:
+    with open("/proc/stat") as f:
+        for line in f:
+            if line.startswith("procs_running"):
+                return int(line.split()[1])
+    raise OSError("no procs_running in /proc/stat")
+
+
+def _own_running() -> int:
+    n = 0
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{tid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "R":
+                    n += 1
+        except (OSError, IndexError):  # a thread that just ended
+            pass
+    return n
+
+
+def others_running() -> int | None:
+    """Threads of other processes that are running or waiting for a core now; None where /proc cannot say."""
+    try:
+        return max(0, _procs_running() - _own_running())
+    except (OSError, ValueError):
+        return None
+
+
+def cpu_count() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+class CoreShare:
+    """`adjust()` before a chunk of work sets torch's intra-op threads to the cores free for it.
+
+    threads = clamp(cores - others running, 1, max_threads); `max_threads` 0 means all cores. Where /proc is
+    missing it keeps max_threads. `history` counts the chunks run at each thread count."""
+
+    def __init__(self, max_threads: int = 0, cores: int | None = None, probe=others_running):
+        self.cores = cores or cpu_count()
+        self.max_threads = max_threads or self.cores
+        self.probe = probe
+        self.current = 0
+        self.history: dict[int, int] = {}
+
+    def threads_for(self, others: int | None) -> int:
+        if others is None:
+            return self.max_threads
+        return max(1, min(self.max_threads, self.cores - others))
+
+    def adjust(self) -> int:
+        n = self.threads_for(self.probe())
+        if n != self.current:
+            import torch
+
+            torch.set_num_threads(n)
+            self.current = n
+        self.history[n] = self.history.get(n, 0) + 1
+        return n
