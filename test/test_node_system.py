@@ -362,6 +362,39 @@ def test_learner_restarted_by_hand_continues_the_run(reference, tmp_path):
     same_run(algorithmic(rows(run)), expected, run)
 
 
+def test_learner_killed_during_the_final_checkpoint_is_restarted(reference, tmp_path):
+    """The learner dies while the run's last checkpoint is being taken (it was made to miss that checkpoint
+    command, so the test can kill it while the coordinator waits for its part): the run goes back to the
+    checkpoint before, runs the last generation again with a new learner and ends with serl-train's metrics
+    and a final checkpoint."""
+    import torch
+
+    params, expected = reference
+    run = tmp_path / "run"
+    ns = f"/lastckpt_{os.getpid()}"
+    last = len(expected)
+    part = run / ".checkpoint_parts" / f"gen-{last:06d}"
+    env = {**os.environ, "SERL_ROS_LOSE": f"learner@control:checkpoint_dir={part}"}  # every learner misses it once
+    coord = ros2run("coordinator", "--ros-args", "--params-file", str(params), "-p", f"namespace:={ns}", "-p", f"run_dir:={run}",
+                    "-p", "checkpoint_every:=1", "-p", "heartbeat_timeout:=2.0", "-p", "command_retry:=2.0")
+    proc = launch(coord, tmp_path / "run.out", env)
+    try:
+        deadline = time.time() + 120
+        while not (part / "evolution.pt").exists():  # evolution's part is in; the learner's will not come
+            assert time.time() < deadline and proc.poll() is None, (tmp_path / "run.out").read_text(errors="replace")[-3000:]
+            time.sleep(0.05)
+        kill_learner(ns)
+        out = finish(proc)
+    finally:
+        stop_process_group(proc)
+    assert proc.returncode == 0, out[-3000:]
+    assert f"learner lost during the checkpoint of generation {last}" in out, out[-3000:]
+    assert f"restored to generation {last - 1}" in out, out[-3000:]
+    same_run(algorithmic(rows(run)), expected, run)
+    assert torch.load(run / "checkpoint.pt", weights_only=True)["trainer"]["loop"]["generation"] == last
+    assert not leftover_processes(ns)
+
+
 def test_lost_messages_are_asked_for_again(reference, tmp_path):
     """Messages lost on the way (SERL_ROS_LOSE drops the first matching copy in the named node, as a network
     would): a job before its worker (evolution sends it again after job_retry), a result before evolution

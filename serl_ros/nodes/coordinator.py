@@ -261,7 +261,10 @@ class Coordinator(SerlNode):
         d = self.run.path / ".checkpoint_parts" / f"gen-{g:06d}"
         pending = [k for k in (self.reports.get(g, {}).get("pending_kept") or "").split(";") if k]
         command = {"command": "checkpoint", "generation": g, "checkpoint_dir": str(d), "expect_kept": pending}
+        for n in STATEFUL:  # answers to an earlier try at this generation (before a restore) do not count
+            self.acks.pop((n, g, "checkpoint"), None)
         self.send_control(command)
+        self.trace("ckpt_out", str(g))
         missing = lambda: [n for n in STATEFUL if (n, g, "checkpoint") not in self.acks]  # noqa: E731
         deadline = time.monotonic() + 120.0
         while not wait_until(lambda: not missing(), self.retry, self.learner_lost, self.changed):
@@ -275,12 +278,14 @@ class Coordinator(SerlNode):
         if bad:
             self.get_logger().error(f"checkpoint of generation {g} failed: {bad}")
             return False
+        self.trace("ckpt_acks", str(g))
         evo = torch.load(d / "evolution.pt", weights_only=True)
         learner = torch.load(d / "learner.pt", weights_only=True)
         self.run.save_checkpoint(self.cfg, {"loop": evo["loop"], "evolution": evo["evolution"], "learner": learner["learner"]})
         for f in d.iterdir():
             f.unlink()
         d.rmdir()
+        self.trace("ckpt_joined", str(g))
         self.get_logger().info(f"checkpoint of generation {g}: {self.run.checkpoint_file}")
         return True
 
@@ -294,8 +299,8 @@ class Coordinator(SerlNode):
         return ((child is not None and child.poll() is not None) or self.node_states().get("learner") != "ok"
                 or (bool(pid) and pid != self.learner_pid))
 
-    def restart_learner(self, g: int) -> None:
-        """Generation g lost its learner. Every node goes back to the last checkpoint (restore, attempt k+1),
+    def restart_learner(self, g: int, during: str = "") -> None:
+        """Generation g (or `during`: the checkpoint after it) lost its learner. Every node goes back to the last checkpoint (restore, attempt k+1),
         a learner started from that checkpoint joins (spawned here; with spawn:=false, started by hand), and
         the run continues from the checkpoint's generation; in strict mode to the same end as without the fault."""
         ckpt = self.run.checkpoint_file
@@ -305,7 +310,7 @@ class Coordinator(SerlNode):
         c, frames = int(loop["generation"]), int(loop["frames"])
         self.attempt += 1
         self.counters["learner_restarts"] = self.attempt
-        self.get_logger().error(f"learner lost during generation {g}: every node goes back to the checkpoint of generation "
+        self.get_logger().error(f"learner lost during {during or f'generation {g}'}: every node goes back to the checkpoint of generation "
                                 f"{c} ({ckpt}) and a new learner starts from it (restore {self.attempt})")
         restore = {"command": "restore", "generation": c, "checkpoint_dir": str(ckpt), "attempt": self.attempt}
         old = self.children.get("learner")
@@ -436,6 +441,10 @@ class Coordinator(SerlNode):
                 self.checkpoint_asked.clear()
                 if self.checkpoint():
                     last_ckpt = time.monotonic()
+                elif self.learner_lost() and not self.stop_asked.is_set():  # as during a generation: back to the
+                    self.restart_learner(g, f"the checkpoint of generation {g}")  # last checkpoint, and on from there
+                    last_ckpt = time.monotonic()
+                    done = False
         if self.generation and not done and not (self.run.checkpoint_file.exists() and
                                                  torch.load(self.run.checkpoint_file, weights_only=True)["trainer"]["loop"]["generation"] == self.generation):
             self.checkpoint()

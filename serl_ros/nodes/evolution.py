@@ -370,11 +370,13 @@ class EvolutionNode(SerlNode):
                        "ok": ok, "error": err})
 
     def _checkpoint(self, f: dict) -> None:
+        self.trace("ckpt_in", str(f["generation"]))
         path = Path(f["checkpoint_dir"]) / "evolution.pt"
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             torch.save({"loop": self.trainer.loop_state(), "evolution": self.trainer.evolution.state_dict()}, path.with_suffix(".tmp"))
             path.with_suffix(".tmp").replace(path)
+            self.trace("ckpt_saved", str(f["generation"]))
             self.send_ack({"node": "evolution", "generation": f["generation"], "path": str(path), "ok": True, "error": ""})
         except Exception as e:
             self.send_ack({"node": "evolution", "generation": f["generation"], "path": str(path), "ok": False, "error": str(e)})

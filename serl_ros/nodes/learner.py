@@ -181,6 +181,7 @@ class LearnerNode(SerlNode):
         self.trace("go_done", h["request_id"])
 
     def _checkpoint(self, f: dict) -> None:
+        self.trace("ckpt_in", str(f["generation"]))
         if not self._wait_for([], f.get("expect_kept") or []):
             return
         if self.owed:  # async: the frames reported so far are trained on before the state is kept
@@ -192,6 +193,7 @@ class LearnerNode(SerlNode):
                 state = self.core.state_dict()
             torch.save({"learner": state, "generation": f["generation"]}, path.with_suffix(".tmp"))
             path.with_suffix(".tmp").replace(path)
+            self.trace("ckpt_saved", str(f["generation"]))
             self.send_ack({"node": "learner", "generation": f["generation"], "path": str(path), "ok": True, "error": ""})
         except Exception as e:  # report, do not die: the coordinator decides
             self.send_ack({"node": "learner", "generation": f["generation"], "path": str(path), "ok": False, "error": str(e)})
