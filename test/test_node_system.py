@@ -320,7 +320,8 @@ def test_learner_killed_is_restarted_from_the_last_checkpoint(reference, tmp_pat
     finally:
         stop_process_group(proc)
     assert proc.returncode == 0, out[-3000:]
-    assert "learner lost during generation" in out and "continuing with a new learner" in out, out[-3000:]
+    # (killed while a generation or a checkpoint runs: "learner lost during generation 3" or "during the checkpoint of ...")
+    assert "learner lost during " in out and "continuing with a new learner" in out, out[-3000:]
     same_run(algorithmic(rows(run)), expected, run)
     assert not leftover_processes(ns)
 

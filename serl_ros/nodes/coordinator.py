@@ -387,6 +387,7 @@ class Coordinator(SerlNode):
             raise RuntimeError(f"nodes not up after {self.extra['start_timeout']:.0f} s: {self.node_states()}")
         self.state = "running"
         t0, frames0, last_ckpt = time.perf_counter(), self.frames, time.monotonic()
+        plotted = -1
         done = self.frames >= cfg.total_frames
         while not done and not self.stop_asked.is_set():
             if self.paused.is_set():
@@ -422,7 +423,7 @@ class Coordinator(SerlNode):
                                            f"resume:={self.run.path} from its last checkpoint")
             if g not in self.reports:  # the learner was lost: back to the last checkpoint, with a new learner
                 self.restart_learner(g)
-                last_ckpt = time.monotonic()
+                last_ckpt, plotted = time.monotonic(), -1
                 continue
             row = self.reports[g]
             self.generation, self.frames = g, int(row["frames"])
@@ -433,6 +434,7 @@ class Coordinator(SerlNode):
             if metrics["test_score"] == metrics["test_score"]:
                 self.test_score = metrics["test_score"]
                 self.run.plot(f"{cfg.variant} on {cfg.env_id} (seed {cfg.seed}, node system)")
+                plotted = g
             print(progress_line(SimpleNamespace(**metrics), cfg, t0, frames0), flush=True)
             if row.get("workers_lost"):
                 self.get_logger().warning(f"rollout workers lost so far: {row['workers_lost']}")
@@ -443,12 +445,13 @@ class Coordinator(SerlNode):
                     last_ckpt = time.monotonic()
                 elif self.learner_lost() and not self.stop_asked.is_set():  # as during a generation: back to the
                     self.restart_learner(g, f"the checkpoint of generation {g}")  # last checkpoint, and on from there
-                    last_ckpt = time.monotonic()
+                    last_ckpt, plotted = time.monotonic(), -1
                     done = False
         if self.generation and not done and not (self.run.checkpoint_file.exists() and
                                                  torch.load(self.run.checkpoint_file, weights_only=True)["trainer"]["loop"]["generation"] == self.generation):
             self.checkpoint()
-        self.run.plot(f"{cfg.variant} on {cfg.env_id} (seed {cfg.seed}, node system)")
+        if plotted != self.generation:  # (the last generation's test row has just been plotted)
+            self.run.plot(f"{cfg.variant} on {cfg.env_id} (seed {cfg.seed}, node system)")
         self.state = "done" if done else "stopping"
         self.publish_status(f"final test score {self.test_score:.1f}" if done else f"stopped; continue with resume:={self.run.path}")
         print(f"coordinator: {self.state} after generation {self.generation}: {self.run.path}", flush=True)
