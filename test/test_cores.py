@@ -1,5 +1,6 @@
 """CoreShare: the async learner's torch threads, from the cores that nothing else wants."""
 
+import os
 import subprocess
 import sys
 import time
@@ -7,6 +8,7 @@ import time
 import pytest
 import torch
 
+from serl_ros.core import cores
 from serl_ros.core.cores import CoreShare, others_running
 
 
@@ -51,3 +53,37 @@ def test_others_running_sees_a_busy_process():
     finally:
         child.kill()
         child.wait()
+
+
+def _tree(tmp_path, files: dict[str, str], cgroup: str):
+    for rel, text in files.items():
+        p = tmp_path / "fs" / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+    (tmp_path / "cgroup").write_text(cgroup)
+    return str(tmp_path / "fs"), str(tmp_path / "cgroup")
+
+
+@pytest.mark.parametrize("files, cgroup, want", [
+    ({"cpu.max": "150000 100000\n"}, "0::/\n", 1.5),                                   # v2, seen from inside
+    ({"cpu.max": "max 100000\n"}, "0::/\n", None),                                    # v2, no limit
+    ({"kubepods/pod1/cpu.max": "50000 100000\n", "cpu.max": "max 100000\n"}, "0::/kubepods/pod1\n", 0.5),
+    ({"cpu/cpu.cfs_quota_us": "200000\n", "cpu/cpu.cfs_period_us": "100000\n"}, "4:cpu,cpuacct:/\n", 2.0),  # v1
+    ({"cpu/cpu.cfs_quota_us": "-1\n", "cpu/cpu.cfs_period_us": "100000\n"}, "4:cpu,cpuacct:/\n", None),
+    ({"cpu/docker/abc/cpu.cfs_quota_us": "25000\n", "cpu/docker/abc/cpu.cfs_period_us": "100000\n"},
+     "7:memory:/x\n4:cpu,cpuacct:/docker/abc\n", 0.25),
+    ({}, "0::/\n", None),                                                             # no cgroup files at all
+])
+def test_cgroup_cpu_quota_worked_by_hand(tmp_path, files, cgroup, want):
+    root, proc = _tree(tmp_path, files, cgroup)
+    assert cores.cgroup_cpus(root, proc) == want
+
+
+def test_cpu_count_is_capped_by_the_quota(monkeypatch):
+    affinity = len(os.sched_getaffinity(0))
+    monkeypatch.setattr(cores, "cgroup_cpus", lambda: 0.5)
+    assert cores.cpu_count() == 1  # half a core is still one thread
+    monkeypatch.setattr(cores, "cgroup_cpus", lambda: 1000.0)
+    assert cores.cpu_count() == affinity
+    monkeypatch.setattr(cores, "cgroup_cpus", lambda: None)
+    assert cores.cpu_count() == affinity

@@ -14,14 +14,14 @@ another number of threads can round differently, so strict mode keeps a fixed co
 
 from __future__ import annotations
 
+import math
 import os
 
 
 def _procs_running() -> int:
-    with open("/proc/stat") as f:
-        for line in f:
-            if line.startswith("procs_running"):
-                return int(line.split()[1])
+    for line in _read("/proc/stat").splitlines():
+        if line.startswith("procs_running"):
+            return int(line.split()[1])
     raise OSError("no procs_running in /proc/stat")
 
 
@@ -29,9 +29,8 @@ def _own_running() -> int:
     n = 0
     for tid in os.listdir("/proc/self/task"):
         try:
-            with open(f"/proc/self/task/{tid}/stat") as f:
-                if f.read().rsplit(")", 1)[1].split()[0] == "R":
-                    n += 1
+            if _read(f"/proc/self/task/{tid}/stat").rsplit(")", 1)[1].split()[0] == "R":
+                n += 1
         except (OSError, IndexError):  # a thread that just ended
             pass
     return n
@@ -45,17 +44,53 @@ def others_running() -> int | None:
         return None
 
 
-def cpu_count() -> int:
+def _read(path: str) -> str:
+    with open(path) as f:
+        return f.read()
+
+
+def cgroup_cpus(root: str = "/sys/fs/cgroup", proc_cgroup: str = "/proc/self/cgroup") -> float | None:
+    """The CPU quota of this process's cgroup in cores (a container limited to 1.5 CPUs: 1.5), or None when
+    there is none. cgroup v2 `cpu.max` ("150000 100000"; "max ..." = none) or v1 `cpu.cfs_quota_us` /
+    `cpu.cfs_period_us` (-1 = none), at the cgroup's own path or at the root (what a container sees)."""
+    paths = [""]
     try:
-        return len(os.sched_getaffinity(0))
+        for line in _read(proc_cgroup).splitlines():
+            _, controllers, path = line.strip().split(":", 2)
+            if controllers == "" or "cpu" in controllers.split(","):
+                paths.insert(0, path.strip("/"))
+    except (OSError, ValueError):
+        pass
+    for rel in paths:
+        try:
+            quota, period = _read(os.path.join(root, rel, "cpu.max")).split()[:2]
+            return None if quota == "max" else int(quota) / int(period)
+        except (OSError, ValueError):
+            pass
+        try:
+            quota = int(_read(os.path.join(root, "cpu", rel, "cpu.cfs_quota_us")))
+            period = int(_read(os.path.join(root, "cpu", rel, "cpu.cfs_period_us")))
+            return None if quota <= 0 else quota / period
+        except (OSError, ValueError):
+            pass
+    return None
+
+
+def cpu_count() -> int:
+    """Cores this process may use: its CPU affinity, capped by its cgroup's CPU quota (rounded up)."""
+    try:
+        n = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
-        return os.cpu_count() or 1
+        n = os.cpu_count() or 1
+    quota = cgroup_cpus()
+    return max(1, min(n, math.ceil(quota))) if quota else n
 
 
 class CoreShare:
     """`adjust()` before a chunk of work sets torch's intra-op threads to the cores free for it.
 
-    threads = clamp(cores - others running, 1, max_threads); `max_threads` 0 means all cores. Where /proc is
+    threads = clamp(cores - others running, 1, max_threads); cores: `cpu_count()` (affinity and cgroup
+    quota); `max_threads` 0 means all cores. Where /proc is
     missing it keeps max_threads. `history` counts the chunks run at each thread count."""
 
     def __init__(self, max_threads: int = 0, cores: int | None = None, probe=others_running):
