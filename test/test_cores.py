@@ -27,16 +27,22 @@ def test_threads_for_worked_by_hand(cores, max_threads, others, want):
 
 
 def test_adjust_sets_torch_threads_and_counts_chunks():
+    """A busy reading is taken again (after `settle`) and the lower count of others wins, so a moment's
+    wake-up elsewhere costs no thread; a process still busy on the second look does."""
     before = torch.get_num_threads()
-    seen = iter([0, 1, 1, 0])
-    share = CoreShare(0, cores=2, probe=lambda: next(seen))
+    seen = iter([0,        # alone: 2 threads, one look
+                 1, 1,     # busy twice: 1
+                 1, 0,     # a blip: 2
+                 3, 1])    # busy, then less busy but still one other: 1
+    share = CoreShare(0, cores=2, probe=lambda: next(seen), settle=0.0)
     try:
         got = []
         for _ in range(4):
             got.append(share.adjust())
             assert torch.get_num_threads() == got[-1]
-        assert got == [2, 1, 1, 2]
+        assert got == [2, 1, 2, 1]
         assert share.history == {2: 2, 1: 2}
+        assert next(seen, "spent") == "spent"  # every reading was used, none more
     finally:
         torch.set_num_threads(before)
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 
 
 def _procs_running() -> int:
@@ -39,7 +40,11 @@ def _own_running() -> int:
 def others_running() -> int | None:
     """Threads of other processes that are running or waiting for a core now; None where /proc cannot say."""
     try:
-        return max(0, _procs_running() - _own_running())
+        # this process's threads are counted before and after the machine's: a spinning OpenMP worker that
+        # goes to sleep between the two reads would otherwise count as someone else's
+        before = _own_running()
+        n = _procs_running()
+        return max(0, n - max(before, _own_running()))
     except (OSError, ValueError):
         return None
 
@@ -93,10 +98,11 @@ class CoreShare:
     quota); `max_threads` 0 means all cores. Where /proc is
     missing it keeps max_threads. `history` counts the chunks run at each thread count."""
 
-    def __init__(self, max_threads: int = 0, cores: int | None = None, probe=others_running):
+    def __init__(self, max_threads: int = 0, cores: int | None = None, probe=others_running, settle: float = 0.002):
         self.cores = cores or cpu_count()
         self.max_threads = max_threads or self.cores
         self.probe = probe
+        self.settle = settle
         self.current = 0
         self.history: dict[int, int] = {}
 
@@ -106,7 +112,12 @@ class CoreShare:
         return max(1, min(self.max_threads, self.cores - others))
 
     def adjust(self) -> int:
+        """A busy reading is taken again after `settle` seconds, and the lower count wins: a process that only
+        woke for a moment (evolution decoding the learner's last reply, a heartbeat) costs no thread."""
         n = self.threads_for(self.probe())
+        if n < self.max_threads:
+            time.sleep(self.settle)
+            n = max(n, self.threads_for(self.probe()))
         if n != self.current:
             import torch
 

@@ -174,7 +174,7 @@ class LearnerNode(SerlNode):
     def _go(self, h: dict, seg: dict) -> None:
         self.trace("go_start", h["request_id"])
         if self.share is not None:
-            self.share.adjust()
+            self.trace("go_threads", str(self.share.adjust()))
         params = self.core.gradient_optimize(seg["params"].reshape(-1))
         self.send_go({"request_id": h["request_id"], "generation": h["generation"], "index": h["index"], "mean_q": None},
                      {"params": params})
@@ -231,7 +231,7 @@ class LearnerNode(SerlNode):
         """async: n of the updates owed, CHUNK at a time, each chunk with the torch threads the cores allow."""
         while n > 0:
             k = min(n, self.CHUNK)
-            self.share.adjust()
+            self.trace("chunk_threads", str(self.share.adjust()))
             self.core.run_updates(k, self.t_frac)
             self.owed -= k
             n -= k
