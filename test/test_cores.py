@@ -38,11 +38,13 @@ def test_adjust_sets_torch_threads_and_counts_chunks():
     try:
         got = []
         for _ in range(4):
-            got.append(share.adjust())
+            got.append(share.adjust(second_look=True))
             assert torch.get_num_threads() == got[-1]
         assert got == [2, 1, 2, 1]
         assert share.history == {2: 2, 1: 2}
         assert next(seen, "spent") == "spent"  # every reading was used, none more
+        once = CoreShare(0, cores=2, probe=iter([1, 0]).__next__, settle=0.0)
+        assert once.adjust() == 1  # without a second look a busy reading stands
     finally:
         torch.set_num_threads(before)
 

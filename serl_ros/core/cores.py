@@ -111,11 +111,14 @@ class CoreShare:
             return self.max_threads
         return max(1, min(self.max_threads, self.cores - others))
 
-    def adjust(self) -> int:
-        """A busy reading is taken again after `settle` seconds, and the lower count wins: a process that only
-        woke for a moment (evolution decoding the learner's last reply, a heartbeat) costs no thread."""
+    def adjust(self, second_look: bool = False) -> int:
+        """With `second_look`, a busy reading is taken again after `settle` seconds and the lower count wins:
+        a process that only woke for a moment (evolution decoding the learner's last GO result) costs no
+        thread. Only where a moment's wake-up is all that can be running: a second look that misses a
+        rollout between two episodes puts two threads beside it, and they collapse (two threads beside a
+        busy process ran 27 updates/s here, one thread 142)."""
         n = self.threads_for(self.probe())
-        if n < self.max_threads:
+        if second_look and n < self.max_threads:
             time.sleep(self.settle)
             n = max(n, self.threads_for(self.probe()))
         if n != self.current:

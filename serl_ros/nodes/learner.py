@@ -174,7 +174,8 @@ class LearnerNode(SerlNode):
     def _go(self, h: dict, seg: dict) -> None:
         self.trace("go_start", h["request_id"])
         if self.share is not None:
-            self.trace("go_threads", str(self.share.adjust()))
+            # GO runs while evolution waits for it and the workers have nothing to do (OPM follows GO)
+            self.trace("go_threads", str(self.share.adjust(second_look=True)))
         params = self.core.gradient_optimize(seg["params"].reshape(-1))
         self.send_go({"request_id": h["request_id"], "generation": h["generation"], "index": h["index"], "mean_q": None},
                      {"params": params})
