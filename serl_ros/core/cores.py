@@ -19,6 +19,11 @@ import os
 import time
 
 
+def _read(path: str) -> str:
+    with open(path) as f:
+        return f.read()
+
+
 def _procs_running() -> int:
     for line in _read("/proc/stat").splitlines():
         if line.startswith("procs_running"):
@@ -47,11 +52,6 @@ def others_running() -> int | None:
         return max(0, n - max(before, _own_running()))
     except (OSError, ValueError):
         return None
-
-
-def _read(path: str) -> str:
-    with open(path) as f:
-        return f.read()
 
 
 def cgroup_cpus(root: str = "/sys/fs/cgroup", proc_cgroup: str = "/proc/self/cgroup") -> float | None:
@@ -95,8 +95,8 @@ class CoreShare:
     """`adjust()` before a chunk of work sets torch's intra-op threads to the cores free for it.
 
     threads = clamp(cores - others running, 1, max_threads); cores: `cpu_count()` (affinity and cgroup
-    quota); `max_threads` 0 means all cores. Where /proc is
-    missing it keeps max_threads. `history` counts the chunks run at each thread count."""
+    quota); `max_threads` 0 means all cores. Where /proc is missing it keeps max_threads. `history` counts
+    the chunks run at each thread count."""
 
     def __init__(self, max_threads: int = 0, cores: int | None = None, probe=others_running, settle: float = 0.002):
         self.cores = cores or cpu_count()

@@ -303,8 +303,10 @@ def with_attempt(ident: str, k: int) -> str:
 def _process_start() -> float:
     """time.time() at which this process started (Linux: /proc), for start-up traces; now where unknown."""
     try:
-        ticks = int(open("/proc/self/stat").read().rsplit(")", 1)[1].split()[19])
-        uptime = float(open("/proc/uptime").read().split()[0])
+        with open("/proc/self/stat") as f:
+            ticks = int(f.read().rsplit(")", 1)[1].split()[19])
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
         return time.time() - (uptime - ticks / os.sysconf("SC_CLK_TCK"))
     except (OSError, ValueError):
         return time.time()

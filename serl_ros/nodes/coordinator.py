@@ -300,8 +300,8 @@ class Coordinator(SerlNode):
                 or (bool(pid) and pid != self.learner_pid))
 
     def restart_learner(self, g: int, during: str = "") -> None:
-        """Generation g (or `during`: the checkpoint after it) lost its learner. Every node goes back to the last checkpoint (restore, attempt k+1),
-        a learner started from that checkpoint joins (spawned here; with spawn:=false, started by hand), and
+        """Generation g (or `during`: the checkpoint after it) lost its learner. Every node goes back to the
+        last checkpoint (restore, attempt k+1), a learner started from that checkpoint joins (spawned here; with spawn:=false, started by hand), and
         the run continues from the checkpoint's generation; in strict mode to the same end as without the fault."""
         ckpt = self.run.checkpoint_file
         if not ckpt.exists():
