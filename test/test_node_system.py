@@ -55,8 +55,9 @@ def ros2run(*args: str) -> list[str]:
     return ["bash", "-c", f'SERL_ROS_QUIET=1 . "{REPO}/scripts/setup.sh" && exec "{REPO}/scripts/ros2run" serl_ros "$@"', "ros2run", *args]
 
 
-def start_system(params: Path, run_dir: Path, workers: int, mode: str, ns: str, *extra: str, worker_pids: Path | None = None):
-    env = {**os.environ, "SERL_NS": ns}
+def start_system(params: Path, run_dir: Path, workers: int, mode: str, ns: str, *extra: str, worker_pids: Path | None = None,
+                 env_extra: dict | None = None):
+    env = {**os.environ, "SERL_NS": ns, **(env_extra or {})}
     if worker_pids is not None:
         env["SERL_WORKER_PIDS"] = str(worker_pids)
     return launch([str(REPO / "test" / "run_system.sh"), str(params), str(run_dir), str(workers), mode, "--", *extra],
@@ -409,8 +410,7 @@ def test_lost_messages_are_asked_for_again(reference, tmp_path):
     ns = f"/lost_{os.getpid()}"
     lose = ("rollout_worker_1@jobs:job_id=g2-evaluate-1,evolution@rollouts:job_id=g3-evaluate-2,"
             "coordinator@generation_reports:generation=2,coordinator@checkpoint_acks:node=learner")
-    env = {**os.environ, "SERL_NS": ns, "SERL_ROS_LOSE": lose}
-    proc = launch([str(REPO / "test" / "run_system.sh"), str(params), str(run), "1", "strict"], Path(f"{run}.out"), env)
+    proc = start_system(params, run, 1, "strict", ns, env_extra={"SERL_ROS_LOSE": lose})
     try:
         out = finish(proc)
     finally:
