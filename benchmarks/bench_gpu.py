@@ -24,7 +24,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from serl_ros.core.buffers import Batch  # noqa: E402
-from serl_ros.core.loop import PHASES  # noqa: E402
+from serl_ros.core.metrics import PHASES  # noqa: E402
 from serl_ros.core.td3 import TD3, TD3Config  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_loop import run_once  # noqa: E402  (one serl-train run and its per-phase totals)

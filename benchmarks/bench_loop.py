@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from serl_ros.core.loop import PHASES  # noqa: E402
+from serl_ros.core.metrics import PHASES  # noqa: E402
 from serl_ros.train import main as train_main  # noqa: E402
 
 

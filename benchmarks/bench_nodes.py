@@ -24,7 +24,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from serl_ros.core.loop import PHASES  # noqa: E402
+from serl_ros.core.metrics import PHASES  # noqa: E402
 
 
 def metrics(run_dir: Path) -> list[dict]:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .core.loop import PHASES
+from .core.metrics import PHASES
 from .suite import STATE_FILE
 
 ANTMAZE_PREFIX = "AntMaze"

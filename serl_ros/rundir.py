@@ -13,10 +13,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from .core.config import Config, from_dict, to_params_yaml
-from .core.loop import METRIC_COLUMNS
+from .core.metrics import METRIC_COLUMNS
 
 CHECKPOINT_FORMAT = "serl_ros-checkpoint"
 CHECKPOINT_VERSION = 2
@@ -74,6 +72,8 @@ class RunDir:
     # ---------------------------------------------------------------- checkpoints
     def save_checkpoint(self, cfg: Config, trainer_state: dict) -> None:
         payload = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "config": cfg.to_dict(), "trainer": trainer_state}
+        import torch  # here, not at the top: the coordinator reads and writes run directories without torch until its first checkpoint
+
         tmp = self.checkpoint_file.with_suffix(".pt.tmp")
         torch.save(payload, tmp)
         os.replace(tmp, self.checkpoint_file)
@@ -81,6 +81,8 @@ class RunDir:
     def load_checkpoint(self) -> tuple[Config, dict]:
         if not self.checkpoint_file.is_file():
             raise RunDirError(f"no checkpoint at '{self.checkpoint_file}': --resume needs a run directory written by serl-train")
+        import torch
+
         try:
             payload = torch.load(self.checkpoint_file, weights_only=True)
         except Exception as e:  # a truncated or foreign file

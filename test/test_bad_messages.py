@@ -53,7 +53,8 @@ from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String  # noqa:
 from nodesys import run_report, spin_until, params_text, stop_process_group  # noqa: E402
 from serl_ros import codec  # noqa: E402
 from serl_ros.core.config import load_config  # noqa: E402
-from serl_ros.core.loop import TIMING_COLUMNS, shapes_for  # noqa: E402
+from serl_ros.core.loop import shapes_for  # noqa: E402
+from serl_ros.core.metrics import TIMING_COLUMNS  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 RUN_SYSTEM = REPO / "test" / "run_system.sh"

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from nodesys import leftover_processes, params_text, stop_process_group
-from serl_ros.core.loop import TIMING_COLUMNS
+from serl_ros.core.metrics import TIMING_COLUMNS
 from serl_ros.train import main as train_main
 
 REPO = Path(__file__).resolve().parents[1]

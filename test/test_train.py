@@ -5,7 +5,7 @@ import csv
 import pytest
 import torch
 
-from serl_ros.core.loop import METRIC_COLUMNS, TIMING_COLUMNS
+from serl_ros.core.metrics import METRIC_COLUMNS, TIMING_COLUMNS
 from serl_ros.train import main
 
 TINY = [

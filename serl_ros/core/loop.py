@@ -15,7 +15,6 @@ Every variant is this loop with other switches (`config.VARIANTS`). The trainer 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
 import numpy as np
@@ -25,10 +24,10 @@ from .envs import make_env
 from .evolution import EvolutionCore
 from .experience_filter import filter_accepts
 from .learner import LearnerCore, TrainReport
+from .metrics import GenerationStats
 from .population import frames_fraction, split_population
 from .rollout import EpisodeKind, Job, JobResult, NumpyPolicy, Shapes, run_job, shapes_for  # noqa: F401 (shapes_for: for callers)
 
-PHASES = ("evaluate", "filter", "train", "select", "mutate", "sync", "test")
 
 # Streams of derived seeds (network inits and generators), so that components never share randomness.
 _STREAM_TD3, _STREAM_ACTOR, _STREAM_SELECTOR, _STREAM_EVOLUTION, _STREAM_LEARNER, _STREAM_GO = 1, 2, 3, 4, 5, 6
@@ -104,43 +103,6 @@ class LocalFilter:
         return accepted
 
 
-# ------------------------------------------------------------------ metrics
-@dataclass
-class GenerationStats:
-    """What one generation did: one row of metrics.csv."""
-
-    generation: int = 0
-    frames: int = 0
-    wall_s: float = 0.0
-    fitness_best: float = float("nan")
-    fitness_mean: float = float("nan")
-    fitness_worst: float = float("nan")
-    rl_fitness: float = float("nan")
-    test_score: float = float("nan")
-    filter_accepted: int = 0
-    filter_total: int = 0
-    m: float = float("nan")
-    operator_sub1: str = ""
-    operator_sub2: str = ""
-    synced: int = 0
-    updates: int = 0
-    critic_loss: float = float("nan")
-    rb_rl: int = 0
-    rb_pop: int = 0
-    opm_opposite_kept: int = 0
-    go_applied: int = 0
-    fitness_individuals: str = ""
-    times: dict[str, float] = field(default_factory=lambda: {p: 0.0 for p in PHASES})
-
-    def row(self) -> dict[str, object]:
-        d = {k: v for k, v in self.__dict__.items() if k != "times"}
-        d.update({f"time_{p}": round(t, 4) for p, t in self.times.items()})
-        return d
-
-
-METRIC_COLUMNS = list(GenerationStats().row().keys())
-# Columns that measure the machine, not the algorithm: excluded when comparing runs for reproducibility.
-TIMING_COLUMNS = ["wall_s"] + [f"time_{p}" for p in PHASES]
 
 
 class _Timer:

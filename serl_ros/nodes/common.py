@@ -122,6 +122,7 @@ class SerlNode(Node):
     def stop(self) -> None:
         """Leave spin() (and main_loop) soon, from any thread (run_node then destroys the node)."""
         self.state = "stopping"
+        self.trace("stop")
         self.shutdown()
         threading.Thread(target=lambda: (time.sleep(0.2), self.executor_ref.shutdown()), daemon=True).start()
 
@@ -275,10 +276,27 @@ def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None,
             try:
                 node.shutdown()
             finally:
+                node.trace("exit")
                 node.trace.close()
                 node.destroy_node()
         rclpy.try_shutdown()
     return rc
+
+
+def exit_process(rc: int):
+    """The end of a node's executable, after `run_node` has destroyed the node and shut rclpy down: flush the
+    standard streams, release the DDS participant and leave without the interpreter's teardown. That teardown
+    took 0.6-0.7 s per process here with torch and rclpy loaded (0.02 s this way), and every node paid it at
+    the end of every run, the coordinator after its children."""
+    from rclpy.utilities import get_default_context
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    get_default_context().destroy()
+    os._exit(rc)
 
 
 def _spin_quietly(executor, node) -> None:

@@ -24,16 +24,15 @@ import threading
 import time
 from types import SimpleNamespace
 
-import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_srvs.srv import Trigger
 
 from ..ament import find_executable
 from ..core.config import to_params_yaml
-from ..core.loop import METRIC_COLUMNS
+from ..core.metrics import METRIC_COLUMNS
 from ..rundir import RunDir, RunDirError, default_run_dir
 from ..train import progress_line
-from .common import SerlNode, run_node, wait_until
+from .common import SerlNode, exit_process, run_node, wait_until
 
 STATEFUL = ("evolution", "learner")
 REQUIRED = ("evolution", "learner", "experience_filter")
@@ -45,6 +44,15 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except OSError:
         pass
+
+
+def _torch():
+    """torch, imported on first use: the coordinator needs it only to join and read checkpoints, and importing
+    it at start (about 1 s of CPU here) would delay spawning the other nodes; `_main_loop` imports it once they
+    are starting, so the first checkpoint does not pay for it."""
+    import torch
+
+    return torch
 
 
 def single_thread_env(exe: str, sync_mode: str, torch_threads: int) -> dict[str, str]:
@@ -128,6 +136,7 @@ class Coordinator(SerlNode):
         signal.signal(signal.SIGINT, self.on_signal)
         signal.signal(signal.SIGTERM, self.on_signal)
         self.test_score = math.nan
+        self.final_plot = ""  # the learning curve's title, when it is still to be drawn at the end
 
     def on_report(self, f: dict) -> None:
         if int(f.get("attempt") or 0) != self.attempt:
@@ -279,8 +288,8 @@ class Coordinator(SerlNode):
             self.get_logger().error(f"checkpoint of generation {g} failed: {bad}")
             return False
         self.trace("ckpt_acks", str(g))
-        evo = torch.load(d / "evolution.pt", weights_only=True)
-        learner = torch.load(d / "learner.pt", weights_only=True)
+        evo = _torch().load(d / "evolution.pt", weights_only=True)
+        learner = _torch().load(d / "learner.pt", weights_only=True)
         self.run.save_checkpoint(self.cfg, {"loop": evo["loop"], "evolution": evo["evolution"], "learner": learner["learner"]})
         for f in d.iterdir():
             f.unlink()
@@ -306,7 +315,7 @@ class Coordinator(SerlNode):
         ckpt = self.run.checkpoint_file
         if not ckpt.exists():
             raise RuntimeError(f"the learner was lost during generation {g}, before the first checkpoint: start the run again")
-        loop = torch.load(ckpt, weights_only=True)["trainer"]["loop"]
+        loop = _torch().load(ckpt, weights_only=True)["trainer"]["loop"]
         c, frames = int(loop["generation"]), int(loop["frames"])
         self.attempt += 1
         self.counters["learner_restarts"] = self.attempt
@@ -373,21 +382,31 @@ class Coordinator(SerlNode):
             self.publish_status(str(e))
         finally:
             self.send_control({"command": "stop", "generation": self.generation, "checkpoint_dir": ""})
-            time.sleep(0.5)
-            self.stop_children()
+            sent = time.monotonic()
+            if self.final_plot:  # while the other nodes leave
+                try:
+                    self.run.plot(self.final_plot)
+                except Exception as e:  # the children must still be stopped
+                    self.get_logger().error(f"learning curve not drawn: {type(e).__name__}: {e}")
+            if self.children:
+                self.stop_children()  # they leave on `stop` (this process stays up until they have)
+            else:  # nodes started elsewhere: let `stop` reach them before this process leaves
+                time.sleep(max(0.0, 0.5 - (time.monotonic() - sent)))
             self.executor_ref.shutdown()
 
     def _main_loop(self) -> None:
         cfg = self.cfg
         self.get_logger().info(f"{cfg.variant} on {cfg.env_id}, seed {cfg.seed}, {cfg.total_frames:,} frames, "
                                f"sync_mode {self.extra['sync_mode']} -> {self.run.path}")
+        _torch()  # while the other nodes start (they were spawned, or are started elsewhere)
         if not wait_until(lambda: self.workers_ok() or bool(self.dead_children()), float(self.extra["start_timeout"]),
                           self.stop_asked.is_set) or self.dead_children():
             self.check_children()
             raise RuntimeError(f"nodes not up after {self.extra['start_timeout']:.0f} s: {self.node_states()}")
         self.state = "running"
         t0, frames0, last_ckpt = time.perf_counter(), self.frames, time.monotonic()
-        plotted = -1
+        plotted, plot_due = -1, False
+        title = f"{cfg.variant} on {cfg.env_id} (seed {cfg.seed}, node system)"
         done = self.frames >= cfg.total_frames
         while not done and not self.stop_asked.is_set():
             if self.paused.is_set():
@@ -401,6 +420,9 @@ class Coordinator(SerlNode):
             g = self.generation + 1
             self.send_control({"command": "run_generation", "generation": g, "checkpoint_dir": ""})
             started = asked = time.monotonic()
+            if plot_due:  # the last test's curve, drawn while generation g begins with rollouts: off the critical path
+                self.run.plot(title)
+                plotted, plot_due = self.generation, False
             limit = float(self.extra["generation_timeout"])
             while not wait_until(lambda: g in self.reports, 1.0, cond=self.changed):
                 running = self.node_values.get("evolution", {}).get("state") == f"generation {g}"  # its heartbeat
@@ -433,8 +455,7 @@ class Coordinator(SerlNode):
             done = bool(row["done"])
             if metrics["test_score"] == metrics["test_score"]:
                 self.test_score = metrics["test_score"]
-                self.run.plot(f"{cfg.variant} on {cfg.env_id} (seed {cfg.seed}, node system)")
-                plotted = g
+                plot_due = True
             print(progress_line(SimpleNamespace(**metrics), cfg, t0, frames0), flush=True)
             if row.get("workers_lost"):
                 self.get_logger().warning(f"rollout workers lost so far: {row['workers_lost']}")
@@ -448,17 +469,17 @@ class Coordinator(SerlNode):
                     last_ckpt, plotted = time.monotonic(), -1
                     done = False
         if self.generation and not done and not (self.run.checkpoint_file.exists() and
-                                                 torch.load(self.run.checkpoint_file, weights_only=True)["trainer"]["loop"]["generation"] == self.generation):
+                                                 _torch().load(self.run.checkpoint_file, weights_only=True)["trainer"]["loop"]["generation"] == self.generation):
             self.checkpoint()
-        if plotted != self.generation:  # (the last generation's test row has just been plotted)
-            self.run.plot(f"{cfg.variant} on {cfg.env_id} (seed {cfg.seed}, node system)")
+        if plotted != self.generation:  # once at the end, with every row (main_loop draws it after `stop`)
+            self.final_plot = title
         self.state = "done" if done else "stopping"
         self.publish_status(f"final test score {self.test_score:.1f}" if done else f"stopped; continue with resume:={self.run.path}")
         print(f"coordinator: {self.state} after generation {self.generation}: {self.run.path}", flush=True)
 
 
-def main(args=None) -> int:
-    return run_node(Coordinator, args, own_signals=True)
+def main(args=None) -> None:  # ends the process (exit_process)
+    exit_process(run_node(Coordinator, args, own_signals=True))
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from ..core.learner import TrainReport
 from ..core.loop import Trainer, shapes_for
-from .common import SerlNode, result_from_message, run_node, wait_until, with_attempt
+from .common import SerlNode, exit_process, result_from_message, run_node, wait_until, with_attempt
 
 
 class RemoteExecutor:
@@ -391,8 +391,8 @@ class EvolutionNode(SerlNode):
         self.todo.put(lambda: None)
 
 
-def main(args=None) -> int:
-    return run_node(EvolutionNode, args)
+def main(args=None) -> None:  # ends the process (exit_process)
+    exit_process(run_node(EvolutionNode, args))
 
 
 if __name__ == "__main__":

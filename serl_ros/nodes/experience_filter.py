@@ -13,7 +13,7 @@ import numpy as np
 from ..codec import CodecError
 from ..core.experience_filter import filter_accepts
 from ..core.rollout import shapes_for
-from .common import SerlNode, result_from_message, rollout_message, run_node
+from .common import SerlNode, exit_process, result_from_message, rollout_message, run_node
 
 
 class ExperienceFilterNode(SerlNode):
@@ -80,8 +80,8 @@ class ExperienceFilterNode(SerlNode):
                 self.waiting_opm.setdefault(g, []).append(r)
 
 
-def main(args=None) -> int:
-    return run_node(ExperienceFilterNode, args)
+def main(args=None) -> None:  # ends the process (exit_process)
+    exit_process(run_node(ExperienceFilterNode, args))
 
 
 if __name__ == "__main__":

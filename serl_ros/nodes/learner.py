@@ -19,7 +19,7 @@ import torch
 
 from ..core.cores import CoreShare
 from ..core.loop import apply_torch_threads, make_learner, shapes_for
-from .common import SerlNode, attempt_of, result_from_message, run_node, wait_until
+from .common import SerlNode, exit_process, attempt_of, result_from_message, run_node, wait_until
 
 
 class LearnerNode(SerlNode):
@@ -250,8 +250,8 @@ class LearnerNode(SerlNode):
         self.requests.put(("wake", None))
 
 
-def main(args=None) -> int:
-    return run_node(LearnerNode, args)
+def main(args=None) -> None:  # ends the process (exit_process)
+    exit_process(run_node(LearnerNode, args))
 
 
 if __name__ == "__main__":

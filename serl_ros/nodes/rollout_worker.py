@@ -11,7 +11,7 @@ import threading
 
 from ..core.envs import make_env
 from ..core.rollout import EpisodeKind, Job, run_job, shapes_for
-from .common import SerlNode, rollout_message, run_node
+from .common import SerlNode, exit_process, rollout_message, run_node
 
 
 class RolloutWorker(SerlNode):
@@ -81,8 +81,8 @@ class RolloutWorker(SerlNode):
         self.jobs.put(None)
 
 
-def main(args=None) -> int:
-    return run_node(RolloutWorker, args)
+def main(args=None) -> None:  # ends the process (exit_process)
+    exit_process(run_node(RolloutWorker, args))
 
 
 if __name__ == "__main__":
