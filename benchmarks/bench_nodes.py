@@ -2,6 +2,11 @@
 
     python benchmarks/bench_nodes.py                 # Hopper-v5, serl_os_ef, 6,000 frames
     python benchmarks/bench_nodes.py --frames 12000 --repeat 3   # 3 interleaved rounds, medians
+    python benchmarks/bench_nodes.py --setups inprocess strict-1 spawn-1   # spawn-K: the main job's way
+
+Setups: `inprocess` (serl-train in a subprocess); `strict-K` and `async-K` (K workers, every node started
+at once by test/run_system.sh, the coordinator with spawn:=false); `spawn-K` (the README's main job: the
+coordinator alone, spawning the other nodes, strict mode).
 
 Prints, per setup: wall-clock (end to end, and the generations alone), frames/s, TD3 updates/s, the test
 score, seconds by phase, and the messaging cost per generation (encode + transport + decode, measured from
@@ -102,9 +107,13 @@ def run_setup(setup: str, params: Path, d: Path, env: dict) -> float | None:
         mode, workers = setup.split("-")
         trace = Path(str(d) + ".trace")
         trace.mkdir(parents=True, exist_ok=True)
-        cmd = [str(REPO / "test" / "run_system.sh"), str(params), str(d), workers, mode]
-        rc = subprocess.run(cmd, env={**env, "SERL_NS": f"/bench_{setup.replace('-', '_')}", "SERL_ROS_TRACE": str(trace)},
-                            capture_output=True, text=True)
+        ns = f"/bench_{setup.replace('-', '_')}"
+        if mode == "spawn":  # the README's main job: the coordinator starts the others (strict mode)
+            cmd = [str(REPO / "scripts" / "ros2run"), "serl_ros", "coordinator", "--ros-args", "--params-file", str(params),
+                   "-p", f"run_dir:={d}", "-p", f"workers:={workers}", "-p", f"namespace:={ns}"]
+        else:
+            cmd = [str(REPO / "test" / "run_system.sh"), str(params), str(d), workers, mode]
+        rc = subprocess.run(cmd, env={**env, "SERL_NS": ns, "SERL_ROS_TRACE": str(trace)}, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if rc.returncode != 0:
         print(f"{setup}: failed ({rc.returncode}): {rc.stdout[-1500:]} {rc.stderr[-1500:]}")
