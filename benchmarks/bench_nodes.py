@@ -125,6 +125,12 @@ def walls(rs: list[dict]) -> str:
     return " ".join(f"{r['wall']:.1f}" for r in rs)
 
 
+def paired(rs: list[dict], base: list[dict]) -> str:
+    """Each round's wall-clock over the in-process run of the same round."""
+    by_round = {b["round"]: b["wall"] for b in base}
+    return " ".join(f"{r['wall'] / by_round[r['round']]:.2f}" for r in rs if r["round"] in by_round)
+
+
 def median(xs: list[float]) -> float:
     xs = sorted(xs)
     return xs[len(xs) // 2] if len(xs) % 2 else 0.5 * (xs[len(xs) // 2 - 1] + xs[len(xs) // 2])
@@ -156,6 +162,7 @@ def main() -> None:
             if wall is None:
                 continue
             r = summarize(setup, d, wall)
+            r["round"] = k
             if setup != "inprocess":
                 r["msg"] = messaging(Path(str(d) + ".trace"), r["gens"])
             runs[setup].append(r)
@@ -163,9 +170,10 @@ def main() -> None:
     base = runs.get("inprocess") or []
     b_wall = median([r["wall"] for r in base]) if base else float("nan")
     b_gen = median([r["gen_wall"] for r in base]) if base else float("nan")
-    print(f"\nmedians over {a.repeat} round(s); x: ratio to in-process (end to end / generations only)")
+    print(f"\nmedians over {a.repeat} round(s); x: ratio to in-process (end to end / generations only); paired x: "
+          "each round's wall-clock over the in-process run of the same round (the machine drifts between rounds)")
     print(f"{'setup':10s} {'wall s':>8s} {'x':>5s} {'gen s':>7s} {'x':>5s} {'frames':>7s} {'frames/s':>9s} {'updates':>8s} "
-          f"{'upd/s':>7s} {'gens':>5s} {'msg s/gen':>9s} {'test':>8s}  walls")
+          f"{'upd/s':>7s} {'gens':>5s} {'msg s/gen':>9s} {'test':>8s}  walls  paired x")
     for setup, rs in runs.items():
         if not rs:
             continue
@@ -173,7 +181,7 @@ def main() -> None:
         fr, up = rs[0]["frames"], rs[0]["updates"]
         msg = median([r["msg"]["total"] for r in rs]) if "msg" in rs[0] else float("nan")
         print(f"{setup:10s} {w:8.1f} {w / b_wall:5.2f} {g:7.1f} {g / b_gen:5.2f} {fr:7d} {fr / w:9.1f} {up:8d} {up / w:7.1f} "
-              f"{rs[0]['gens']:5d} {msg:9.3f} {rs[0]['test']:>8s}  {walls(rs)}")
+              f"{rs[0]['gens']:5d} {msg:9.3f} {rs[0]['test']:>8s}  {walls(rs)}  {paired(rs, base)}")
     print(f"\nseconds by phase, medians (as the evolution node or serl-train times them; train = RL episode + TD3 "
           f"updates, with the learner's reply)\n{'setup':10s} " + " ".join(f"{p:>8s}" for p in PHASES) + f" {'upd/s in train':>15s}")
     for setup, rs in runs.items():
