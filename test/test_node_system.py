@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 import signal
 import subprocess
 import time
@@ -426,6 +427,52 @@ def test_lost_messages_are_asked_for_again(reference, tmp_path):
     same_run(algorithmic(rows(run)), expected, run)
     assert (run / "checkpoint.pt").exists()
     assert not leftover_processes(ns)
+
+
+def test_lost_learner_and_filter_inputs_go_back_to_the_checkpoint(reference, tmp_path):
+    """Messages with no retry of their own, lost on purpose (SERL_ROS_LOSE): a rollout before the filter
+    (evolution then waits for the filter's decisions), the RL agent's rollout before the learner (the learner
+    waits for the data its train request names) and a train report before evolution (it waits for a learner
+    that has nothing in hand). Each stalls the run; after `stall_timeout` the coordinator takes every node
+    back to the last checkpoint with a new learner, and the run ends with the same metrics as serl-train."""
+    params, expected = reference
+    run = tmp_path / "run"
+    ns = f"/stall_{os.getpid()}"
+    # (ids issued after the first restore end in .r1: the RL agent's job of generation 4 is g4-rl-0.r1)
+    lose = "experience_filter@rollouts:job_id=g2-evaluate-1,learner@rollouts:job_id=g4-rl-0.r1,evolution@learner_reports:generation=6"
+    coord = ros2run("coordinator", "--ros-args", "--params-file", str(params), "-p", f"namespace:={ns}", "-p", f"run_dir:={run}",
+                    "-p", "checkpoint_every:=1", "-p", "stall_timeout:=3.0")
+    proc = launch(coord, tmp_path / "run.out", {**os.environ, "SERL_ROS_LOSE": lose})
+    try:
+        out = finish(proc, timeout=300)
+    finally:
+        stop_process_group(proc)
+    assert proc.returncode == 0, out[-3000:]
+    for why, g in (("evolution has waited", 2), ("the learner has waited", 4), ("evolution has waited", 6)):
+        assert re.search(rf"stalled \({why} [0-9]+ s .*\) during generation {g}: every node goes back to the checkpoint "
+                         rf"of generation {g - 1}", out), out[-4000:]
+    assert "for the experience filter's decisions" in out and "for the data of a request" in out, out[-4000:]
+    assert "which has had no request in hand" in out, out[-4000:]
+    assert out.count("continuing with a new learner") == 3, out[-4000:]
+    same_run(algorithmic(rows(run)), expected, run)
+    assert not leftover_processes(ns)
+
+
+@pytest.mark.parametrize("param, value, message", [
+    ("stall_timeout", "-1.0", "parameter 'stall_timeout' = -1.0: must be >= 0 (seconds; 0: never)"),
+    ("command_retry", "0.0", "parameter 'command_retry' = 0.0: must be > 0 (seconds)"),
+    ("sync_mode", "fast", "parameter 'sync_mode' = 'fast': allowed strict, async"),
+    ("workers", "0", "parameter 'workers' = 0: must be >= 1"),
+])
+def test_bad_coordinator_parameter_is_refused(tmp_path, param, value, message):
+    """A wrong value of one of the coordinator's own parameters stops it at once (exit 2) with a line that
+    names the parameter and what it accepts, before a run directory or a child process exists."""
+    run = tmp_path / "run"
+    proc = subprocess.run(ros2run("coordinator", "--ros-args", "-p", f"{param}:={value}", "-p", f"run_dir:={run}",
+                                  "-p", f"namespace:=/badparam_{os.getpid()}"), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert message in proc.stdout + proc.stderr
+    assert not run.exists()
 
 
 def test_lose_once_rules(monkeypatch):

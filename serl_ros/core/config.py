@@ -270,7 +270,7 @@ def validate(cfg: Config) -> None:
 # ignored by the in-process trainer, so that one YAML serves both.
 SYSTEM_KEYS = frozenset({"spawn", "workers", "sync_mode", "namespace", "run_dir", "resume", "heartbeat_timeout",
                          "worker_timeout", "job_retry", "jobs_in_flight", "generation_timeout", "start_timeout", "heartbeat_period",
-                         "command_retry", "use_sim_time"})
+                         "command_retry", "stall_timeout", "use_sim_time"})
 
 
 def read_params_file(path: str | Path) -> dict[str, Any]:

@@ -78,6 +78,9 @@ class Coordinator(SerlNode):
             "generation_timeout": (0.0, "fail the run when one generation takes longer than this many seconds (0: no limit)"),
             "command_retry": (10.0, "seconds after which run_generation, checkpoint or restore is sent again while its "
                                     "answer has not come (the command or the answer may be lost)"),
+            "stall_timeout": (60.0, "seconds after which a run that waits on a lost message (the learner for the data "
+                                    "of a request; evolution for the filter's decisions, or for a learner with no "
+                                    "request in hand) goes back to the last checkpoint with a new learner (0: never)"),
         })
         x = self.extra
         if x["sync_mode"] not in ("strict", "async"):
@@ -90,6 +93,10 @@ class Coordinator(SerlNode):
         self.retry = float(x["command_retry"])
         if not self.retry > 0:
             self.get_logger().fatal(f"parameter 'command_retry' = {x['command_retry']}: must be > 0 (seconds)")
+            raise SystemExit(2)
+        self.stall_timeout = float(x["stall_timeout"])
+        if not self.stall_timeout >= 0:
+            self.get_logger().fatal(f"parameter 'stall_timeout' = {x['stall_timeout']}: must be >= 0 (seconds; 0: never)")
             raise SystemExit(2)
         # the run directory (created, or continued with resume:=DIR)
         try:
@@ -137,6 +144,7 @@ class Coordinator(SerlNode):
         signal.signal(signal.SIGTERM, self.on_signal)
         self.test_score = math.nan
         self.final_plot = ""  # the learning curve's title, when it is still to be drawn at the end
+        self.restored_at = 0.0  # when the run last went back to a checkpoint (monotonic)
 
     def on_report(self, f: dict) -> None:
         if int(f.get("attempt") or 0) != self.attempt:
@@ -276,8 +284,9 @@ class Coordinator(SerlNode):
         self.trace("ckpt_out", str(g))
         missing = lambda: [n for n in STATEFUL if (n, g, "checkpoint") not in self.acks]  # noqa: E731
         deadline = time.monotonic() + 120.0
-        while not wait_until(lambda: not missing(), self.retry, self.learner_lost, self.changed):
-            if self.learner_lost() or time.monotonic() > deadline:
+        lost = lambda: self.learner_lost() or bool(self.stalled())  # noqa: E731
+        while not wait_until(lambda: not missing(), self.retry, lost, self.changed):
+            if lost() or time.monotonic() > deadline:
                 self.get_logger().error(f"checkpoint of generation {g}: no answer from {missing()}")
                 return False
             self.get_logger().warning(f"checkpoint of generation {g}: no answer from {missing()} after "
@@ -308,7 +317,28 @@ class Coordinator(SerlNode):
         return ((child is not None and child.poll() is not None) or self.node_states().get("learner") != "ok"
                 or (bool(pid) and pid != self.learner_pid))
 
-    def restart_learner(self, g: int, during: str = "") -> None:
+    def stalled(self) -> str:
+        """Why the run waits on a message that will not come, or "" (from the heartbeats; `stall_timeout`).
+        The inputs of the learner and the filter have no retry of their own: a lost `kept`, RL rollout,
+        `filter_decisions`, train or GO request or answer shows as one of these waits, and the run goes back
+        to the last checkpoint as for a lost learner (the learner's state is past the checkpoint, so a new
+        learner starts from it)."""
+        t = self.stall_timeout
+        if not t:
+            return ""
+        fresh = lambda n: self.node_values.get(n, {}) if self.seen.get(n, 0.0) > self.restored_at else {}  # noqa: E731
+        ev, le = fresh("evolution"), fresh("learner")
+        num = lambda v, k: float(v.get(k) or 0.0)  # noqa: E731
+        if num(le, "waiting_data_s") > t:
+            return f"the learner has waited {num(le, 'waiting_data_s'):.0f} s for the data of a request"
+        if ev.get("waiting") == "filter" and num(ev, "waiting_s") > t:
+            return f"evolution has waited {num(ev, 'waiting_s'):.0f} s for the experience filter's decisions"
+        if ev.get("waiting") == "learner" and num(ev, "waiting_s") > t and num(le, "idle_s") > t:
+            return (f"evolution has waited {num(ev, 'waiting_s'):.0f} s for the learner, which has had no request in hand "
+                    f"for {num(le, 'idle_s'):.0f} s")
+        return ""
+
+    def restart_learner(self, g: int, during: str = "", cause: str = "learner lost") -> None:
         """Generation g (or `during`: the checkpoint after it) lost its learner. Every node goes back to the
         last checkpoint (restore, attempt k+1), a learner started from that checkpoint joins (spawned here; with spawn:=false, started by hand), and
         the run continues from the checkpoint's generation; in strict mode to the same end as without the fault."""
@@ -319,7 +349,7 @@ class Coordinator(SerlNode):
         c, frames = int(loop["generation"]), int(loop["frames"])
         self.attempt += 1
         self.counters["learner_restarts"] = self.attempt
-        self.get_logger().error(f"learner lost during {during or f'generation {g}'}: every node goes back to the checkpoint of generation "
+        self.get_logger().error(f"{cause} during {during or f'generation {g}'}: every node goes back to the checkpoint of generation "
                                 f"{c} ({ckpt}) and a new learner starts from it (restore {self.attempt})")
         restore = {"command": "restore", "generation": c, "checkpoint_dir": str(ckpt), "attempt": self.attempt}
         old = self.children.get("learner")
@@ -332,7 +362,8 @@ class Coordinator(SerlNode):
         if "learner" in self.children:
             self.spawn("learner", "learner", resume=str(ckpt))
         else:
-            self.get_logger().error(f"start the learner again from the checkpoint: ros2 run serl_ros learner --ros-args "
+            alive = "" if cause == "learner lost" else f"stop the learner (pid {old_pid}) and "
+            self.get_logger().error(f"{alive}start the learner again from the checkpoint: ros2 run serl_ros learner --ros-args "
                                     f"--params-file {self.params_file} -r __ns:={self.ns} -p resume:={ckpt}")
         limit = float(self.extra["start_timeout"])
         values = lambda: self.node_values.get("learner", {})  # noqa: E731
@@ -359,6 +390,7 @@ class Coordinator(SerlNode):
         self.run.truncate_metrics(c)
         self.generation, self.frames = c, frames
         self.reports.clear()
+        self.restored_at = time.monotonic()  # heartbeats from before this say nothing about a stall now
         self.get_logger().warning(f"restored to generation {c}; continuing with a new learner (pid {self.learner_pid})")
 
     def wait_ack(self, node: str, c: int, restore: dict) -> None:
@@ -420,6 +452,7 @@ class Coordinator(SerlNode):
             g = self.generation + 1
             self.send_control({"command": "run_generation", "generation": g, "checkpoint_dir": ""})
             started = asked = time.monotonic()
+            stall = ""
             if plot_due:  # the last test's curve, drawn while generation g begins with rollouts: off the critical path
                 self.run.plot(title)
                 plotted, plot_due = self.generation, False
@@ -436,6 +469,9 @@ class Coordinator(SerlNode):
                                        f"{self.run.path}); continue with resume:={self.run.path}")
                 if self.learner_lost():
                     break
+                stall = self.stalled()
+                if stall:
+                    break
                 if any(n in self.dead_children() for n in REQUIRED):
                     self.check_children()
                 states = self.node_states()
@@ -443,8 +479,8 @@ class Coordinator(SerlNode):
                     if states.get(n) != "ok":
                         raise RuntimeError(f"node {n} is {states.get(n)} during generation {g}; continue the run with "
                                            f"resume:={self.run.path} from its last checkpoint")
-            if g not in self.reports:  # the learner was lost: back to the last checkpoint, with a new learner
-                self.restart_learner(g)
+            if g not in self.reports:  # the learner was lost, or a message: back to the last checkpoint, with a new learner
+                self.restart_learner(g, cause=f"stalled ({stall})" if stall else "learner lost")
                 last_ckpt, plotted = time.monotonic(), -1
                 continue
             row = self.reports[g]
@@ -464,8 +500,9 @@ class Coordinator(SerlNode):
                 self.checkpoint_asked.clear()
                 if self.checkpoint():
                     last_ckpt = time.monotonic()
-                elif self.learner_lost() and not self.stop_asked.is_set():  # as during a generation: back to the
-                    self.restart_learner(g, f"the checkpoint of generation {g}")  # last checkpoint, and on from there
+                elif (self.learner_lost() or self.stalled()) and not self.stop_asked.is_set():  # as during a generation:
+                    stall = self.stalled()  # back to the last checkpoint, and on from there
+                    self.restart_learner(g, f"the checkpoint of generation {g}", f"stalled ({stall})" if stall and not self.learner_lost() else "learner lost")
                     last_ckpt, plotted = time.monotonic(), -1
                     done = False
         if self.generation and not done and not (self.run.checkpoint_file.exists() and

@@ -17,6 +17,7 @@ import math
 import queue
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -172,8 +173,9 @@ class RemoteLearner:
             self.go_results[h["request_id"]] = np.array(seg["params"].reshape(-1))
 
     def _wait(self, pred) -> None:
-        if not wait_until(pred, None, self.node.interrupted, self.node.changed):
-            raise RuntimeError("stopped while waiting for the learner")
+        with self.node.waiting_on("learner"):
+            if not wait_until(pred, None, self.node.interrupted, self.node.changed):
+                raise RuntimeError("stopped while waiting for the learner")
 
     def actor_params(self) -> np.ndarray:
         self._wait(lambda: self.actor_version >= self.expected_version)
@@ -243,8 +245,9 @@ class RemoteFilter:
 
     def decide(self, generation: int, phase: str, results: list, best: float) -> np.ndarray:
         ids = [r.job_id for r in results]
-        if not wait_until(lambda: all(i in self.decisions for i in ids), None, self.node.interrupted, self.node.changed):
-            raise RuntimeError("stopped while waiting for the experience filter")
+        with self.node.waiting_on("filter"):
+            if not wait_until(lambda: all(i in self.decisions for i in ids), None, self.node.interrupted, self.node.changed):
+                raise RuntimeError("stopped while waiting for the experience filter")
         with self.node.lock:
             return np.array([self.decisions.pop(i) for i in ids], dtype=bool)
 
@@ -283,7 +286,18 @@ class EvolutionNode(SerlNode):
         self.create_subscription(DiagnosticArray, "/diagnostics", self.on_diagnostics, self.schemas["diagnostics"].qos_profile())
         self.busy = False
         self.todo: queue.Queue = queue.Queue()
+        self.waiting = ("", 0.0)  # the node an answer is awaited from ("learner", "filter"), and since when
         self.state = "ready"
+
+    @contextmanager
+    def waiting_on(self, what: str):
+        """The heartbeat says what this node waits for and for how long: the coordinator's stall check
+        (`stall_timeout`) reads it. Jobs are not counted here: they have their own retry (`job_retry`)."""
+        self.waiting = (what, time.monotonic())
+        try:
+            yield
+        finally:
+            self.waiting = ("", 0.0)
 
     def main_loop(self) -> None:
         """Generations in the main thread (torch is much slower outside it); ROS spins beside (run_node)."""
@@ -384,7 +398,8 @@ class EvolutionNode(SerlNode):
     def health(self) -> dict:
         return {"generation": self.trainer.generation, "frames": self.trainer.frames, "workers": ",".join(self.remote_jobs.alive()),
                 "workers_lost": ",".join(self.remote_jobs.lost), "duplicate_results": self.remote_jobs.duplicates,
-                "jobs_resent": self.remote_jobs.resent}
+                "jobs_resent": self.remote_jobs.resent, "waiting": self.waiting[0],
+                "waiting_s": round(time.monotonic() - self.waiting[1], 1) if self.waiting[0] else 0.0}
 
     def shutdown(self) -> None:
         self.stopping.set()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 from pathlib import Path
 
 import torch
@@ -65,6 +66,7 @@ class LearnerNode(SerlNode):
         self._interrupt = threading.Event()  # a restore: abandon the request in progress
         self.served = False  # a train or GO request done: this process is past the checkpoint it started from
         self.publish_actor(generation=0)
+        self.waiting_since, self.idle_since = 0.0, time.monotonic()
         self.state = "ready"
 
     # ------------------------------------------------------------ data in
@@ -134,12 +136,16 @@ class LearnerNode(SerlNode):
                 return all(j in self.rl_results for j in expect_rl) and not self.core.missing(expect_kept)
 
         stop = lambda: self._stop.is_set() or self._interrupt.is_set()  # noqa: E731
-        while not wait_until(ready, 10.0, stop, self.changed):
-            if stop():
-                return False
-            with self.lock:
-                self.get_logger().warning(
-                    f"waiting for data: rl {[j for j in expect_rl if j not in self.rl_results]}, kept {self.core.missing(expect_kept)[:5]}")
+        self.waiting_since = time.monotonic()  # the heartbeat's waiting_data_s (the coordinator's stall check)
+        try:
+            while not wait_until(ready, 10.0, stop, self.changed):
+                if stop():
+                    return False
+                with self.lock:
+                    self.get_logger().warning(
+                        f"waiting for data: rl {[j for j in expect_rl if j not in self.rl_results]}, kept {self.core.missing(expect_kept)[:5]}")
+        finally:
+            self.waiting_since = 0.0
         return True
 
     def _train(self, f: dict) -> None:
@@ -211,7 +217,7 @@ class LearnerNode(SerlNode):
                 continue
             if what == "wake":
                 continue
-            self.state = f"busy: {what}"
+            self.state, self.idle_since = f"busy: {what}", 0.0
             if what in ("train", "go") and attempt_of((f if what == "train" else f[0])["request_id"]) < self.attempt:
                 pass  # queued before a restore: abandoned
             elif what == "train":
@@ -226,7 +232,7 @@ class LearnerNode(SerlNode):
                 self._restore(f)
             elif what == "stop":
                 self.stop()
-            self.state = "ready"
+            self.state, self.idle_since = "ready", time.monotonic()
 
     def _background(self, n: int) -> None:
         """async: n of the updates owed, CHUNK at a time, each chunk with the torch threads the cores allow."""
@@ -239,8 +245,13 @@ class LearnerNode(SerlNode):
             self.counters["updates_since_report"] = self.counters.get("updates_since_report", 0) + k
 
     def health(self) -> dict:
+        now = time.monotonic()
         h = {"total_updates": self.core.td3.total_updates, "rb_rl": len(self.core.rb_rl), "rb_pop": len(self.core.rb_pop),
-             "owed": self.owed, "mode": self.mode, "resumed_generation": self.resumed_generation}
+             "owed": self.owed, "mode": self.mode, "resumed_generation": self.resumed_generation,
+             # for the coordinator's stall check: how long a request has waited for the data it names, and how
+             # long this node has had no request in hand (background updates in async mode count as idle)
+             "waiting_data_s": round(now - self.waiting_since, 1) if self.waiting_since else 0.0,
+             "idle_s": round(now - self.idle_since, 1) if self.state == "ready" and self.requests.empty() else 0.0}
         if self.share is not None:  # async: chunks of updates run at each torch thread count so far
             h["chunks_by_threads"] = " ".join(f"{t}:{c}" for t, c in sorted(self.share.history.items()))
         return h
