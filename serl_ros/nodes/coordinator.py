@@ -344,7 +344,7 @@ class Coordinator(SerlNode):
         the run continues from the checkpoint's generation; in strict mode to the same end as without the fault."""
         ckpt = self.run.checkpoint_file
         if not ckpt.exists():
-            raise RuntimeError(f"the learner was lost during generation {g}, before the first checkpoint: start the run again")
+            raise RuntimeError(f"{cause} during generation {g}, before the first checkpoint: start the run again")
         loop = _torch().load(ckpt, weights_only=True)["trainer"]["loop"]
         c, frames = int(loop["generation"]), int(loop["frames"])
         self.attempt += 1
