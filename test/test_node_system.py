@@ -475,6 +475,16 @@ def test_bad_coordinator_parameter_is_refused(tmp_path, param, value, message):
     assert not run.exists()
 
 
+def test_failed_run_exits_nonzero(tmp_path):
+    """A run that fails (here: spawn:=false and no other node appears within start_timeout) says why and
+    exits 1, so a shell script can tell it from a finished run (exit 0)."""
+    proc = subprocess.run(ros2run("coordinator", "--ros-args", "-p", "spawn:=false", "-p", "start_timeout:=1.0",
+                                  "-p", f"run_dir:={tmp_path / 'run'}", "-p", f"namespace:=/failed_{os.getpid()}"),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "coordinator failed: RuntimeError: nodes not up after 1 s" in proc.stdout + proc.stderr
+
+
 def test_lose_once_rules(monkeypatch):
     """SERL_ROS_LOSE: rules for this node (or every node) drop the first matching message only; a spec that
     does not parse is an error that names the variable and the form."""

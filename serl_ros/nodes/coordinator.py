@@ -425,6 +425,8 @@ class Coordinator(SerlNode):
             else:  # nodes started elsewhere: let `stop` reach them before this process leaves
                 time.sleep(max(0.0, 0.5 - (time.monotonic() - sent)))
             self.executor_ref.shutdown()
+        if self.state == "failed":  # a failed run exits 1, so a script can tell (the reason is logged above)
+            raise SystemExit(1)
 
     def _main_loop(self) -> None:
         cfg = self.cfg
