@@ -113,6 +113,25 @@ def test_strict_two_workers_reproduces_serl_train(reference, tmp_path):
     assert not leftover_processes(ns)
 
 
+def test_main_job_without_a_namespace_runs(reference, tmp_path):
+    """The README's main job, `./scripts/run.sh` with no namespace parameter (here with the small config):
+    every node, the coordinator too, is put in the default namespace /serl, discovery completes and the run
+    ends with serl-train's metrics. (Until the fifth session the coordinator stayed in "/", its children
+    never counted it as matched, and such a run never began.)"""
+    params, expected = reference
+    run = tmp_path / "run"
+    proc = launch([str(REPO / "scripts" / "run.sh"), "--ros-args", "--params-file", str(params), "-p", f"run_dir:={run}"],
+                  tmp_path / "run.out")
+    try:
+        out = finish(proc)
+    finally:
+        stop_process_group(proc)
+    assert proc.returncode == 0, out[-3000:]
+    assert "[serl.coordinator]" in out, out[-2000:]
+    same_run(algorithmic(rows(run)), expected, run)
+    assert not leftover_processes(str(run))
+
+
 def test_async_mode_trains_while_workers_roll_out(tmp_path):
     params = params_file(tmp_path / "params.yaml", total_frames=2500)
     proc = start_system(params, tmp_path / "run", 2, "async", f"/async_{os.getpid()}")

@@ -225,16 +225,30 @@ class SerlNode(Node):
 
 
 def _namespace_remap(args: list[str]) -> list[str]:
-    """`-p namespace:=X` on the command line also puts the node itself under X (`-r __ns:=X`)."""
-    out = list(args)
-    for i, a in enumerate(args):
-        if a == "-p" and i + 1 < len(args) and args[i + 1].startswith("namespace:="):
+    """Put the node itself in the run's namespace, the `namespace` parameter (`-r __ns:=X`), unless the
+    command line remaps `__ns` itself. The parameter comes from `-p namespace:=X`, else from a
+    `--params-file` that sets it, else its default (/serl). Discovery counts a peer only in the run's
+    namespace (SerlNode.matched), so a coordinator left in "/" while its children run in /serl was never
+    counted, and a run started without a namespace parameter (the README's main job) never began."""
+    if "__ns:=" in " ".join(args):
+        return list(args)
+    from ..core.config import read_params_file
+
+    ns = None
+    for i, a in enumerate(args[:-1]):
+        if a == "--params-file" and ns is None:
+            try:
+                ns = read_params_file(args[i + 1]).get("namespace")
+            except Exception:  # rclpy reports a missing or bad file itself, naming it
+                pass
+    for i, a in enumerate(args[:-1]):
+        if a == "-p" and args[i + 1].startswith("namespace:="):
             ns = args[i + 1].split(":=", 1)[1]
-            if ns and "__ns:=" not in " ".join(args):
-                if "--ros-args" not in out:
-                    out.append("--ros-args")
-                out += ["-r", f"__ns:=/{ns.strip('/')}"]
-    return out
+    ns = "/" + str(ns if ns is not None else COMMON_PARAMS["namespace"][0]).strip("/")
+    out = list(args)
+    if "--ros-args" not in out:
+        out.append("--ros-args")
+    return out + ["-r", f"__ns:={ns}"]
 
 
 def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None,
