@@ -1,0 +1,72 @@
+#!/usr/bin/env bash
+# A run whose second rollout worker is on "another machine": a Linux network namespace with its own network
+# stack (a veth link, 10.77.0.1 here and 10.77.0.2 there) and its own /dev/shm, so DDS can reach it only
+# over UDP, as across hosts. Discovery: ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET on both sides, with a Fast DDS
+# profile per side that restricts DDS to the veth address and loopback (so nothing multicasts on this
+# machine's other interfaces). Needs root and iproute2 (`ip netns`); not part of the pytest suite.
+#
+#   sudo test/run_two_hosts.sh PARAMS_FILE RUN_DIR
+#
+# Prints how many jobs each worker ran (from SERL_ROS_TRACE) and the coordinator's exit code; removes the
+# namespace, the link and every process it started on exit.
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+params="$(realpath "$1")"; run_dir="$(realpath -m "$2")"
+netns="serl_two_hosts_$$"; here_ip=10.77.0.1; there_ip=10.77.0.2
+work="$(mktemp -d)"
+SERL_ROS_QUIET=1 . "$repo/scripts/setup.sh"
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( 1 + $$ % 101 ))}" ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET SERL_ROS_TRACE="$work/trace"
+mkdir -p "$work/trace"
+remote_pid=""
+cleanup() {
+  if [[ -n "$remote_pid" ]]; then kill -TERM "$remote_pid" 2>/dev/null || true; sleep 1; kill -KILL "$remote_pid" 2>/dev/null || true; fi
+  ip netns pids "$netns" 2>/dev/null | xargs -r kill -KILL 2>/dev/null || true
+  ip link del "veth_h$$" 2>/dev/null || true
+  ip netns del "$netns" 2>/dev/null || true
+  rm -rf "$work"
+}
+trap cleanup EXIT
+profile() {  # profile NAME ADDRESS: UDP only, on ADDRESS and loopback
+  cat > "$work/$1.xml" <<EOF
+<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>udp_$1</transport_id>
+      <type>UDPv4</type>
+      <interfaceWhiteList><address>$2</address><address>127.0.0.1</address></interfaceWhiteList>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="serl_$1" is_default_profile="true">
+    <rtps>
+      <userTransports><transport_id>udp_$1</transport_id></userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+EOF
+}
+profile here "$here_ip"; profile there "$there_ip"
+ip netns add "$netns"
+ip link add "veth_h$$" type veth peer name "veth_r$$"
+ip link set "veth_r$$" netns "$netns"
+ip addr add "$here_ip/24" dev "veth_h$$"; ip link set "veth_h$$" up
+ip netns exec "$netns" ip addr add "$there_ip/24" dev "veth_r$$"
+ip netns exec "$netns" ip link set "veth_r$$" up
+ip netns exec "$netns" ip link set lo up
+# the remote worker: its own network namespace and its own /dev/shm (no shared-memory transport to here)
+FASTRTPS_DEFAULT_PROFILES_FILE="$work/there.xml" OMP_NUM_THREADS=1 ip netns exec "$netns" unshare -m sh -c \
+  "mount -t tmpfs none /dev/shm && exec env PATH='$PATH' '$repo/scripts/ros2run' serl_ros rollout_worker --ros-args \
+   --params-file '$params' -r __ns:=/serl -r __node:=rollout_worker_remote" > "$run_dir.remote_worker.log" 2>&1 &
+remote_pid=$!
+set +e
+FASTRTPS_DEFAULT_PROFILES_FILE="$work/here.xml" "$repo/scripts/ros2run" serl_ros coordinator --ros-args --params-file "$params" \
+  -p "run_dir:=$run_dir" -p workers:=1 -p start_timeout:=60.0
+rc=$?
+set -e
+sleep 1
+for f in "$work"/trace/rollout_worker_*.trace; do
+  echo "$(basename "$f" .trace): $(grep -c ' ran ' "$f") jobs"
+done
+echo "coordinator exit code: $rc"
+exit "$rc"
