@@ -132,6 +132,20 @@ def test_main_job_without_a_namespace_runs(reference, tmp_path):
     assert not leftover_processes(str(run))
 
 
+def test_namespace_remap_rules(tmp_path):
+    """Where a node puts itself: `-p namespace:=` wins over a params file's `namespace`, which wins over the
+    default /serl; an explicit `-r __ns:=` is left alone."""
+    from serl_ros.nodes.common import _namespace_remap as remap
+
+    f = tmp_path / "p.yaml"
+    f.write_text("/**:\n  ros__parameters:\n    namespace: /from_file\n")
+    assert remap(["learner"]) == ["learner", "--ros-args", "-r", "__ns:=/serl"]
+    assert remap(["x", "--ros-args", "--params-file", str(f)])[-1] == "__ns:=/from_file"
+    assert remap(["x", "--ros-args", "--params-file", str(f), "-p", "namespace:=run2"])[-1] == "__ns:=/run2"
+    assert remap(["x", "--ros-args", "-r", "__ns:=/mine", "-p", "namespace:=/other"]) == \
+        ["x", "--ros-args", "-r", "__ns:=/mine", "-p", "namespace:=/other"]
+
+
 def test_async_mode_trains_while_workers_roll_out(tmp_path):
     params = params_file(tmp_path / "params.yaml", total_frames=2500)
     proc = start_system(params, tmp_path / "run", 2, "async", f"/async_{os.getpid()}")
