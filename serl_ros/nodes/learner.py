@@ -20,7 +20,7 @@ import torch
 
 from ..core.cores import CoreShare
 from ..core.loop import apply_torch_threads, make_learner, shapes_for
-from .common import SerlNode, exit_process, attempt_of, result_from_message, run_node, wait_until
+from .common import SerlNode, attempt_of, exit_process, result_from_message, run_node, wait_until
 
 
 class LearnerNode(SerlNode):
