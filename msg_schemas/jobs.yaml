@@ -1,16 +1,20 @@
 name: jobs
 kind: topic
-topic: jobs
+topic: ~/jobs
 type: std_msgs/msg/Float32MultiArray
-version: 1
+version: 2
 encoding: multiarray_json_header
 qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
 publishers: [evolution]
 subscribers: [rollout_worker]
 description: >-
   One rollout job: run `episodes` episodes of the actor whose flat parameters are in `params` and report
-  them on `rollouts`. Every worker sees every job and runs only those addressed to its own node name
-  (`worker`); the job id makes a result unique, so a reassigned or late duplicate result can be ignored.
+  them on `rollouts`. Each rollout worker has a jobs topic of its own, private to it (`~/jobs`:
+  /serl/rollout_worker_1/jobs), so a job travels only to the worker it is for (version 1 sent every job
+  to every worker on one topic: K workers on other machines cost K times the traffic). Evolution opens a
+  worker's topic when it first hears the worker on /diagnostics. The job also names its worker (`worker`):
+  a worker drops one addressed to another. The job id makes a result unique, so a reassigned or late
+  duplicate result can be ignored.
 fields:
   job_id:
     type: str

@@ -70,8 +70,10 @@ def render(schemas: dict[str, Schema]) -> str:
         f"<!-- Generated from msg_schemas/*.yaml by scripts/gen_topic_docs.py: do not edit by hand; run `{COMMAND}` "
         "after changing a schema. -->",
         "",
-        f"Names are resolved under the run's namespace (default `{DEFAULT_NAMESPACE}`: `jobs` is "
-        f"`{DEFAULT_NAMESPACE}/jobs`) unless they start with `/`. The schema format and the wire encodings "
+        f"Names are resolved under the run's namespace (default `{DEFAULT_NAMESPACE}`: `rollouts` is "
+        f"`{DEFAULT_NAMESPACE}/rollouts`) unless they start with `/`; a name starting with `~/` is private to "
+        f"each node that subscribes (`~/jobs` of `rollout_worker_1` is `{DEFAULT_NAMESPACE}/rollout_worker_1/jobs`). "
+        "The schema format and the wire encodings "
         "(`multiarray_json_header`, `json_string`, `native`) are described in `msg_schemas/README.md`; "
         "`serl_ros/codec.py` encodes and checks every message against its schema.",
         "",
@@ -94,8 +96,13 @@ def render(schemas: dict[str, Schema]) -> str:
         name = s.topic if s.kind == "topic" else s.service
         out += ["", f"## `{name}` ({s.kind}, schema `{s.name}` v{s.version})", "", s.description, ""]
         out.append(f"- type: `{s.type}`, encoding: {s.encoding}, file: `msg_schemas/{s.name}.yaml`")
-        where = "absolute" if s.relative_name.startswith("/") else "under the default namespace"
-        out.append(f"- name: `{s.full_name(DEFAULT_NAMESPACE)}` ({where})")
+        if s.private:
+            role = s.subscribers[0]
+            out.append(f"- name: `{s.full_name(DEFAULT_NAMESPACE, role + '_1')}` for the node `{role}_1` (private: "
+                       f"each `{role}` node has its own, `<namespace>/<node name>/{s.relative_name[2:]}`)")
+        else:
+            where = "absolute" if s.relative_name.startswith("/") else "under the default namespace"
+            out.append(f"- name: `{s.full_name(DEFAULT_NAMESPACE)}` ({where})")
         out.append(f"- QoS: {_qos(s)}")
         if s.kind == "topic":
             out.append(f"- publishers: {_names(s.publishers)}; subscribers: {_names(s.subscribers)}")

@@ -99,6 +99,7 @@ _MULTIARRAY_TYPE = "std_msgs/msg/Float32MultiArray"
 _STRING_TYPE = "std_msgs/msg/String"
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _REL_NAME = re.compile(r"^[a-z][a-z0-9_]*(/[a-z][a-z0-9_]*)*$")
+_NODE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _ROS_TYPE = re.compile(r"^([a-z][a-z0-9_]*)/(msg|srv)/([A-Z][A-Za-z0-9]*)$")
 _NAMESPACE = re.compile(r"^/?([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?/?$")
 
@@ -239,9 +240,21 @@ class Schema:
     def is_json(self) -> bool:
         return self.encoding == "json_string"
 
-    def full_name(self, namespace: str = DEFAULT_NAMESPACE) -> str:
-        """The resolved name: ``jobs`` under ``/serl`` is ``/serl/jobs``; ``/diagnostics`` stays absolute."""
-        return resolve_name(self.relative_name, namespace)
+    @property
+    def private(self) -> bool:
+        """A topic private to each subscriber node (``~/jobs``): one topic per node of its subscriber role."""
+        return self.relative_name.startswith("~/")
+
+    def full_name(self, namespace: str = DEFAULT_NAMESPACE, node: str | None = None) -> str:
+        """The resolved name: ``rollouts`` under ``/serl`` is ``/serl/rollouts``; ``/diagnostics`` stays
+        absolute; a private ``~/jobs`` is the named subscriber node's own, ``/serl/rollout_worker_1/jobs``."""
+        name = self.relative_name
+        if name.startswith("~/"):
+            if node is None or not _NODE_NAME.match(node):
+                raise ValueError(f"{self.name}: {name} is private to each {'/'.join(self.subscribers)} node: "
+                                 f"its full name needs that node's name (a ROS node name), got {node!r}")
+            name = f"{node}/{name[2:]}"
+        return resolve_name(name, namespace)
 
     def ros_type(self) -> type:
         """The ROS message (or service) class, e.g. ``std_msgs.msg.Float32MultiArray``."""
@@ -511,8 +524,12 @@ class _Parser:
         if not _IDENT.match(name):
             raise self.fail("name", f"{name!r} is not an identifier")
         rel = self.string(d["topic" if kind == "topic" else "service"], kind if kind == "topic" else "service")
-        if not _REL_NAME.match(rel.lstrip("/")):
-            raise self.fail(kind, f"{rel!r} is not a valid ROS name (lowercase words joined by _ and /)")
+        if not _REL_NAME.match(rel.lstrip("/").removeprefix("~/")) or (rel.startswith("~/") and kind != "topic"):
+            raise self.fail(kind, f"{rel!r} is not a valid ROS name (lowercase words joined by _ and /; "
+                                  f"a topic may be private to its subscriber: ~/name)")
+        if rel.startswith("~/") and (len(d.get("subscribers") or []) != 1 or "any" in (d.get("subscribers") or [])):
+            raise self.fail("subscribers", f"a private topic ({rel}) belongs to the nodes of one subscriber role: "
+                                           f"name exactly one, not {d.get('subscribers')!r}")
         type_name = self.string(d["type"], "type")
         m = _ROS_TYPE.match(type_name)
         if not m:
@@ -610,7 +627,7 @@ def load_schemas(directory: Path | str | None = None) -> dict[str, Schema]:
     resolved: dict[tuple[str, str], str] = {}
     for path in paths:
         schema = load_schema(path)
-        key = (schema.kind, schema.full_name(DEFAULT_NAMESPACE))
+        key = (schema.kind, schema.relative_name if schema.private else schema.full_name(DEFAULT_NAMESPACE))
         if key in resolved:
             raise SchemaError(path, schema.kind, f"{schema.relative_name!r} is also the {schema.kind} of "
                               f"{resolved[key]}.yaml")  # fmt: skip

@@ -7,8 +7,8 @@
 #
 #   sudo test/run_two_hosts.sh PARAMS_FILE RUN_DIR
 #
-# Prints how many jobs each worker ran (from SERL_ROS_TRACE) and the coordinator's exit code; removes the
-# namespace, the link and every process it started on exit.
+# Prints how many jobs each worker ran (from SERL_ROS_TRACE), the bytes the remote side's link received and
+# sent, and the coordinator's exit code; removes the namespace, the link and every process it started on exit.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 params="$(realpath "$1")"; run_dir="$(realpath -m "$2")"
@@ -68,5 +68,8 @@ sleep 1
 for f in "$work"/trace/rollout_worker_*.trace; do
   echo "$(basename "$f" .trace): $(grep -c ' ran ' "$f") jobs"
 done
+rx=$(ip netns exec "$netns" cat "/sys/class/net/veth_r$$/statistics/rx_bytes")
+tx=$(ip netns exec "$netns" cat "/sys/class/net/veth_r$$/statistics/tx_bytes")
+echo "the remote machine's link: received $rx bytes, sent $tx bytes"
 echo "coordinator exit code: $rc"
 exit "$rc"

@@ -8,7 +8,8 @@ in this process publishes, on every data topic the nodes subscribe to (MALFORMED
   header in layout.dim[0].label, or String), each a valid message with one thing wrong (MULTIARRAY_CASES,
   JSON_CASES): data shorter than the header says, a segment renamed, strides not adding up, NaN / inf
   in the data or the header, a header that is not JSON, schema version 99, another schema's name, a
-  field missing or unknown, a truncated JSON string, and on `control` an unknown command;
+  field missing or unknown, a truncated JSON string, on `control` an unknown command, and on the
+  worker's own `jobs` topic a job addressed to another worker (JOBS_CASES);
 - once the run is past generation 3, a well-formed message (codec.encode / encode_json) of generation 0
   with ids the system never issued, on every topic with a stale rule (STALE).
 
@@ -22,7 +23,7 @@ Then:
 (b) every node's heartbeat kept coming, from the same process, until the coordinator said "done";
 (c) each node's heartbeat on /diagnostics counts exactly the drops expected, by topic and reason
     (`drops <topic> <reason>` key/values, DropCounter.as_dict), and no others; the key names the full
-    topic (`drops <ns>/jobs stale`; the other checks also accept the schema name);
+    topic (`drops <ns>/rollout_worker_1/jobs stale`; the other checks also accept the schema name);
 (d) each drop wrote one warning line "dropped a message on <topic>: ... (drop n for <reason> there, ...)" to
     the node's log (<run_dir>.logs/<node>.log), the same counts as its diagnostics.
 
@@ -75,6 +76,11 @@ MALFORMED_TOPICS = ("jobs", "rollouts", "kept", "filter_decisions", "learner_req
 
 def node_of(role: str) -> str:
     return WORKER if role == "rollout_worker" else role
+
+
+def topic_name(topic: str, ns: str) -> str:
+    """The full name of a schema's topic in this run (the private `~/jobs`: the one worker's own)."""
+    return SCHEMAS[topic].full_name(ns, WORKER if SCHEMAS[topic].private else None)
 
 
 def subscribers(topic: str) -> list[str]:
@@ -228,6 +234,12 @@ def mb_wrong_schema(topic):
     return _multiarray(_label(h), dims, data)
 
 
+def mb_other_worker(topic):  # a job on this worker's own topic, addressed to another worker
+    h, dims, data = _parts(topic)
+    h["worker"] = "rollout_worker_9"
+    return _multiarray(_label(h), dims, data)
+
+
 # case name → (builder, the reason the receiver must give)
 MULTIARRAY_CASES = {
     "short_data": (mb_short_data, "wrong_length"),
@@ -306,9 +318,12 @@ JSON_CASES = {
 CONTROL_CASES = {"unknown_command": (js_unknown_command, "bad_field")}
 
 
+JOBS_CASES = {"other_worker": (mb_other_worker, "bad_field")}
+
+
 def cases(topic: str) -> dict:
     if SCHEMAS[topic].is_multiarray:
-        return MULTIARRAY_CASES
+        return {**MULTIARRAY_CASES, **JOBS_CASES} if topic == "jobs" else MULTIARRAY_CASES
     return {**JSON_CASES, **CONTROL_CASES} if topic == "control" else JSON_CASES
 
 
@@ -350,14 +365,12 @@ EXPECTED = expected_drops()
 # ------------------------------------------------------------------------------------------ the run
 
 def _drop_key_topic(key: str, ns: str) -> tuple[str, str] | None:
-    """`drops <topic> <reason>` → (schema name, reason); the topic may be full (<ns>/jobs) or relative."""
+    """`drops <topic> <reason>` → (schema name, reason); the topic may be full (<ns>/rollouts,
+    <ns>/rollout_worker_1/jobs) or relative."""
     m = re.fullmatch(r"drops (\S+) (\w+)", key)
     if not m:
         return None
-    topic = m.group(1)
-    if topic.startswith(ns + "/"):
-        topic = topic[len(ns) + 1:]
-    return topic, m.group(2)
+    return _log_topic(m.group(1), ns), m.group(2)
 
 
 class Injector:
@@ -371,7 +384,7 @@ class Injector:
         self.node = rclpy.create_node("injector", namespace=f"/serl_injector_{os.getpid()}", context=self.ctx)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
-        self.pubs = {t: self.node.create_publisher(SCHEMAS[t].ros_type(), SCHEMAS[t].full_name(ns), SCHEMAS[t].qos_profile())
+        self.pubs = {t: self.node.create_publisher(SCHEMAS[t].ros_type(), topic_name(t, ns), SCHEMAS[t].qos_profile())
                      for t in MALFORMED_TOPICS}  # fmt: skip
         self.status: dict = {}
         self.done_at: float | None = None
@@ -428,7 +441,7 @@ class Injector:
         (A message published before the match is lost: the topics are volatile.)"""
         missing = []
         for t, pub in self.pubs.items():
-            theirs = [i for i in self.node.get_subscriptions_info_by_topic(SCHEMAS[t].full_name(self.ns))
+            theirs = [i for i in self.node.get_subscriptions_info_by_topic(topic_name(t, self.ns))
                       if i.node_namespace == self.ns]  # fmt: skip
             listening = {i.node_name for i in theirs}
             want = {n for n in subscribers(t) if not KNOWN_GAPS.get((n, t))}
@@ -451,6 +464,10 @@ LOG_LINE = re.compile(r"dropped a message on (\S+): .*\(drop \d+ for (\w+) there
 
 
 def _log_topic(topic: str, ns: str) -> str:
+    """A full topic name of the run → its schema's name (<ns>/rollout_worker_1/jobs → jobs)."""
+    for name in MALFORMED_TOPICS:
+        if topic == topic_name(name, ns):
+            return name
     return topic[len(ns) + 1:] if topic.startswith(ns + "/") else topic
 
 
@@ -596,7 +613,7 @@ def test_no_other_drops(bad_run, node):
 
 
 def test_drop_keys_name_the_full_topic(bad_run):
-    """The diagnostics key is `drops <full topic name> <reason>` (e.g. `drops /serl/jobs wrong_length`)."""
+    """The diagnostics key is `drops <full topic name> <reason>` (e.g. `drops /serl/rollouts wrong_length`)."""
     ns = bad_run["ns"]
     keys = sorted(k for n in NODES for k in bad_run["injector"].heartbeats.get(n, {}) if k.startswith("drops "))
     assert keys

@@ -119,7 +119,7 @@ def test_every_schema_file_loads():
     stems = {p.stem for p in SCHEMA_DIR.glob("*.yaml")}
     assert set(SCHEMAS) == stems == EXPECTED_TOPICS | EXPECTED_SERVICES
     for name, schema in SCHEMAS.items():
-        assert schema.name == name and schema.version == 1
+        assert schema.name == name and schema.version == (2 if name == "jobs" else 1)  # jobs v2: per-worker topics
         assert schema.kind == ("service" if name.startswith("srv_") else "topic")
         assert schema.description and all(f.description for f in schema.fields.values())
 
@@ -141,9 +141,16 @@ def test_type_strings_import(name: str):
 
 
 def test_names_and_types_match_the_contract():
-    assert SCHEMAS["jobs"].full_name() == "/serl/jobs"
-    assert SCHEMAS["jobs"].full_name("/run2") == "/run2/jobs" == SCHEMAS["jobs"].full_name("run2/")
+    assert SCHEMAS["rollouts"].full_name() == "/serl/rollouts"
+    assert SCHEMAS["rollouts"].full_name("/run2") == "/run2/rollouts" == SCHEMAS["rollouts"].full_name("run2/")
     assert SCHEMAS["rollouts"].full_name("/a/b") == "/a/b/rollouts"
+    # jobs is private to each rollout worker (~/jobs): its name needs the worker's
+    assert SCHEMAS["jobs"].private and not SCHEMAS["rollouts"].private
+    assert SCHEMAS["jobs"].full_name("/serl", "rollout_worker_1") == "/serl/rollout_worker_1/jobs"
+    assert SCHEMAS["jobs"].full_name("run2/", "rollout_worker_12") == "/run2/rollout_worker_12/jobs"
+    for node in (None, "", "a/b", "1worker", "worker 2"):
+        with pytest.raises(ValueError, match="private to each rollout_worker"):
+            SCHEMAS["jobs"].full_name("/serl", node)
     assert SCHEMAS["diagnostics"].full_name("/run2") == "/diagnostics"
     assert SCHEMAS["diagnostics"].type == "diagnostic_msgs/msg/DiagnosticArray"
     assert {s.full_name() for n, s in SCHEMAS.items() if n.startswith("srv_")} == {
@@ -158,7 +165,9 @@ def test_names_and_types_match_the_contract():
     assert list(SCHEMAS["rollouts"].segments) == ["obs", "act", "rew", "next_obs", "done"]
     assert list(SCHEMAS["kept"].segments) == ["obs", "act", "rew", "next_obs", "done"]
     with pytest.raises(ValueError):
-        SCHEMAS["jobs"].full_name("/bad name")
+        SCHEMAS["rollouts"].full_name("/bad name")
+    with pytest.raises(ValueError):
+        SCHEMAS["jobs"].full_name("/bad name", "rollout_worker_1")
 
 
 def test_qos_profiles():
@@ -218,6 +227,10 @@ def _mutated(tmp_path: Path, mutate, name: str = "jobs") -> Path:
         (lambda d: d["segments"]["params"].update(columns="n_weights"), "segments.params.columns"),
         (lambda d: d.update(segments={}), "segments"),
         (lambda d: d.update(constraints={"rows_sum": {"T": "episodes"}}), "constraints.rows_sum.T"),
+        (lambda d: d.update(topic="~/Jobs"), "topic"),
+        (lambda d: d.update(topic="~jobs"), "topic"),
+        (lambda d: d.update(subscribers=["rollout_worker", "learner"]), "subscribers"),  # private to one role
+        (lambda d: d.update(subscribers=["any"]), "subscribers"),
     ],
 )
 def test_invalid_schema_files_name_file_and_key(tmp_path: Path, mutate, key: str):
@@ -254,7 +267,7 @@ def test_multiarray_round_trip(name: str):
     # the layout a person sees with `ros2 topic echo`
     dims = msg.layout.dim
     label = json.loads(dims[0].label)
-    assert label["schema"] == name and label["v"] == 1 and ": " not in dims[0].label  # compact
+    assert label["schema"] == name and label["v"] == schema.version and ": " not in dims[0].label  # compact
     total = sum(a.size for a in segments.values())
     assert dims[0].size == dims[0].stride == total == len(msg.data)
     assert [d.label for d in dims[1:]] == list(schema.segments)
@@ -474,7 +487,7 @@ def _case_unknown_schema_other_topic():
 
 
 def _case_unknown_version():
-    codec.decode(SCHEMAS["jobs"], _tampered_label({**_jobs_label(), "v": 2}))
+    codec.decode(SCHEMAS["jobs"], _tampered_label({**_jobs_label(), "v": 1}))  # jobs is v2 now
 
 
 def _case_unknown_version_json():
@@ -658,7 +671,7 @@ def test_error_message_names_topic_field_and_expectation():
     with pytest.raises(CodecError) as info:
         codec.decode(SCHEMAS["jobs"], _tampered_label({**_jobs_label(), "generation": -1}))
     err = info.value
-    assert (err.reason, err.topic, err.field) == ("bad_field", "jobs", "generation")
+    assert (err.reason, err.topic, err.field) == ("bad_field", "~/jobs", "generation")
     assert "jobs" in str(err) and "'generation'" in str(err) and ">= 0" in str(err) and "-1" in str(err)
     with pytest.raises(CodecError) as info:
         jobs_msg(kind="mutate")

@@ -42,22 +42,69 @@ def test_an_extra_listener_does_not_complete_discovery():
     try:
         evo = Evolution("evolution")
         nodes.append(evo)
-        evo.publisher("jobs")  # the schema's subscribers: [rollout_worker]
-        s = evo.schemas["jobs"]
+        evo.publisher("learner_requests")  # the schema's subscribers: [learner]
+        evo.subscribe("rollouts", lambda h, seg: None)  # the schema's publishers: [rollout_worker]
+        req, ro = evo.schemas["learner_requests"], evo.schemas["rollouts"]
 
-        def listen(name):
+        def node(name):
             n = rclpy.create_node(name, namespace=ns, use_global_arguments=False)
-            n.create_subscription(s.ros_type(), s.full_name(ns), lambda m: None, s.qos_profile())
             nodes.append(n)
             return n
 
         assert not evo.matched()  # nobody listens yet
-        listen("probe")  # an extra listener, e.g. `ros2 topic echo /x/jobs`
-        assert _spin_until(nodes, lambda: len(evo.get_subscriptions_info_by_topic(s.full_name(ns))) == 1
+        node("probe").create_subscription(req.ros_type(), req.full_name(ns), lambda m: None, req.qos_profile())
+        assert _spin_until(nodes, lambda: len(evo.get_subscriptions_info_by_topic(req.full_name(ns))) == 1
                            and evo._pubs[0][1].get_subscription_count() == 1)
-        assert not evo.matched(), "one matched subscription, but it is not a rollout worker"
-        listen("rollout_worker_1")
-        assert _spin_until(nodes, evo.matched), "a rollout worker matched: discovery is complete"
+        assert not evo.matched(), "one matched subscription, but it is not the learner (e.g. `ros2 topic echo`)"
+        node("learner").create_subscription(req.ros_type(), req.full_name(ns), lambda m: None, req.qos_profile())
+        node("probe_pub").create_publisher(ro.ros_type(), ro.full_name(ns), ro.qos_profile())
+        assert _spin_until(nodes, lambda: evo._subs[0][1].get_publisher_count() == 1
+                           and len(evo.get_subscriptions_info_by_topic(req.full_name(ns))) == 2)
+        time.sleep(0.5)
+        assert not evo.matched(), "the learner listens, but no rollout worker publishes rollouts yet"
+        node("rollout_worker_2").create_publisher(ro.ros_type(), ro.full_name(ns), ro.qos_profile())
+        assert _spin_until(nodes, evo.matched), "rollout_worker_2 counts as a rollout worker: discovery is complete"
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.shutdown()
+
+
+def test_a_workers_own_jobs_topic_is_matched_by_evolution_only():
+    """`~/jobs` is private to each rollout worker: the worker subscribes to <ns>/<its name>/jobs and counts
+    as matched only once evolution publishes there (not a foreign publisher, not evolution's topic for
+    another worker); evolution's per-worker writers are not part of evolution's own `matched()`."""
+    from serl_ros.nodes.common import SerlNode
+
+    ns = f"/discjobs_{os.getpid()}"
+
+    class Evolution(SerlNode):
+        ROLE = "evolution"
+
+    class Worker(SerlNode):
+        ROLE = "rollout_worker"
+
+    rclpy.init(args=["--ros-args", "-p", f"namespace:={ns}", "-r", f"__ns:={ns}"])
+    nodes = []
+    try:
+        worker = Worker("rollout_worker_1")
+        evo = Evolution("evolution")
+        nodes += [worker, evo]
+        worker.subscribe("jobs", lambda h, seg: None)
+        s = worker.schemas["jobs"]
+        assert worker.topic("jobs") == f"{ns}/rollout_worker_1/jobs" == s.full_name(ns, "rollout_worker_1")
+        probe = rclpy.create_node("probe", namespace=ns, use_global_arguments=False)
+        nodes.append(probe)
+        probe.create_publisher(s.ros_type(), s.full_name(ns, "rollout_worker_1"), s.qos_profile())
+        other = evo.publisher("jobs", to="rollout_worker_2")
+        assert _spin_until(nodes, lambda: worker._subs[0][1].get_publisher_count() == 1)
+        time.sleep(0.5)
+        assert not worker.matched(), "a foreign publisher on the worker's topic is not evolution"
+        assert other.endpoint.topic_name == f"{ns}/rollout_worker_2/jobs" and other.endpoint.get_subscription_count() == 0
+        assert evo.matched() and not evo._pubs, "a worker's jobs topic is not part of evolution's own discovery"
+        mine = evo.publisher("jobs", to="rollout_worker_1")
+        assert _spin_until(nodes, worker.matched), "evolution publishes on the worker's topic: discovery is complete"
+        assert _spin_until(nodes, lambda: mine.endpoint.get_subscription_count() == 1)
     finally:
         for n in nodes:
             n.destroy_node()

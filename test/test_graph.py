@@ -5,8 +5,10 @@ workers) on this session's ROS domain, under a namespace of its own. Once the co
 "running", rclpy's graph API (from a node in another namespace, in a context of its own) must show:
 
 - the nodes of the run: coordinator, evolution, experience_filter, learner, rollout_worker_1, _2;
-- under the namespace, exactly the topics and services of the schemas, with their types; outside it, only
-  `/diagnostics` (DiagnosticArray) besides ROS's own `/rosout` and `/parameter_events`. ROS's standard
+- under the namespace, exactly the topics and services of the schemas, with their types (a private
+  topic, `~/jobs`, once for each rollout worker: <ns>/rollout_worker_1/jobs, subscribed by that worker
+  alone); outside it, only `/diagnostics` (DiagnosticArray) besides ROS's own `/rosout` and
+  `/parameter_events`. ROS's standard
   per-node services (`<ns>/<node>/describe_parameters`, `get_parameters`, ... `get_type_description`,
   see ROS_NODE_SERVICES) are not ours and are excluded by that name pattern;
 - for every topic, the nodes publishing and subscribing (rollout_worker_<k> counts as rollout_worker) are
@@ -81,10 +83,18 @@ class Observer:
         rclpy.try_shutdown(context=self.ctx)
 
 
+def topic_names(s, ns: str) -> list[str]:
+    """A topic schema's full names in this run: one, or for a private topic (`~/jobs`) one per node of its
+    subscriber role (<ns>/rollout_worker_1/jobs, ...)."""
+    if not s.private:
+        return [s.full_name(ns)]
+    return [s.full_name(ns, n) for n in NODES if role_of(n) == s.subscribers[0]]
+
+
 def expected_graph(ns: str):
     """(topics {name: type}, services {name: type}, schemas by name) from msg_schemas/."""
     schemas = codec.load_schemas()
-    topics = {s.full_name(ns): s.type for s in schemas.values() if s.kind == "topic"}
+    topics = {name: s.type for s in schemas.values() if s.kind == "topic" for name in topic_names(s, ns)}
     services = {s.full_name(ns): s.type for s in schemas.values() if s.kind == "service"}
     return topics, services, schemas
 
@@ -152,25 +162,29 @@ def graph_problems(snap: dict, ns: str) -> dict[str, list[str]]:
         if s.kind != "topic":
             continue
         p = problems[f"endpoints {s.name}"] = []
-        name = s.full_name(ns)
-        ends = snap["endpoints"].get(name, {"publishers": [], "subscribers": []})
-        for what, declared in (("publishers", s.publishers), ("subscribers", s.subscribers)):
-            mine = [e for e in ends[what] if e[0] == ns]
-            roles = {role_of(e[1]) for e in mine}
-            named = set(declared) - {"any"}
-            if "any" in declared:
-                if not named <= roles:
-                    p.append(f"{name} {what}: {sorted(roles)} lacks {sorted(named - roles)} (schema: {list(declared)})")
-            elif roles != named:
-                p.append(f"{name} {what}: {sorted(roles)}, schema: {sorted(named)}")
-            want_qos = (s.qos.reliability.upper(), s.qos.durability.upper())
-            for _, node_name, rel, dur in mine:
-                if (rel, dur) != want_qos:
-                    p.append(f"{name} {what}: {node_name} has {rel}/{dur}, schema {want_qos[0]}/{want_qos[1]}")
-            if "rollout_worker" in declared:  # every worker, not just one
-                workers = sorted(e[1] for e in mine if role_of(e[1]) == "rollout_worker")
-                if workers != sorted(n for n in NODES if role_of(n) == "rollout_worker"):
-                    p.append(f"{name} {what}: rollout workers {workers}, expected all {WORKERS}")
+        for name in topic_names(s, ns):
+            ends = snap["endpoints"].get(name, {"publishers": [], "subscribers": []})
+            for what, declared in (("publishers", s.publishers), ("subscribers", s.subscribers)):
+                mine = [e for e in ends[what] if e[0] == ns]
+                roles = {role_of(e[1]) for e in mine}
+                named = set(declared) - {"any"}
+                if "any" in declared:
+                    if not named <= roles:
+                        p.append(f"{name} {what}: {sorted(roles)} lacks {sorted(named - roles)} (schema: {list(declared)})")
+                elif roles != named:
+                    p.append(f"{name} {what}: {sorted(roles)}, schema: {sorted(named)}")
+                want_qos = (s.qos.reliability.upper(), s.qos.durability.upper())
+                for _, node_name, rel, dur in mine:
+                    if (rel, dur) != want_qos:
+                        p.append(f"{name} {what}: {node_name} has {rel}/{dur}, schema {want_qos[0]}/{want_qos[1]}")
+                if "rollout_worker" in declared:
+                    workers = sorted(e[1] for e in mine if role_of(e[1]) == "rollout_worker")
+                    if s.private and what == "subscribers":  # the one worker whose topic it is, and no other
+                        want = [name[len(ns) + 1:].split("/")[0]]
+                    else:  # every worker, not just one
+                        want = sorted(n for n in NODES if role_of(n) == "rollout_worker")
+                    if workers != want:
+                        p.append(f"{name} {what}: rollout workers {workers}, expected {want}")
     return problems
 
 

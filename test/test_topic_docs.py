@@ -42,12 +42,13 @@ def test_docs_cover_every_schema_field_and_segment(gen, schemas):
     text = gen.render(schemas)
     for schema in schemas.values():
         assert f"schema `{schema.name}` v{schema.version}" in text
-        assert f"`{schema.full_name()}`" in text
+        example = f"{schema.subscribers[0]}_1" if schema.private else None  # a private topic: one worker's
+        assert f"`{schema.full_name(node=example)}`" in text
         for name in schema.fields:
             assert f"`{name}`" in text, (schema.name, name)
         for name in schema.segments:
             assert f"`{name}`" in text, (schema.name, name)
-    assert "| `jobs` | `std_msgs/msg/Float32MultiArray` |" in text
+    assert "| `~/jobs` | `std_msgs/msg/Float32MultiArray` |" in text
     assert "| `pause` | `std_srvs/srv/Trigger` | `coordinator` |" in text
 
 

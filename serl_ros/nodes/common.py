@@ -73,8 +73,9 @@ class SerlNode(Node):
         # notified after every message a subscribe() callback handled: waits block on it instead of polling
         # (a waiter that wakes every 2 ms steals the cores from the learner's torch threads)
         self.changed = threading.Condition()
-        self._pubs: list[tuple[str, Any, list[str]]] = []  # (schema, publisher, subscriber roles it must reach)
-        self._subs: list[tuple[str, Any, list[str]]] = []  # (schema, subscription, publisher roles it must hear)
+        # (topic, publisher, subscriber roles it must reach) and (topic, subscription, publisher roles it must hear)
+        self._pubs: list[tuple[str, Any, list[str]]] = []
+        self._subs: list[tuple[str, Any, list[str]]] = []
         self.trace = Trace(self.get_name())
         try:
             self._lose = LoseOnce.from_env(self.get_name())
@@ -128,17 +129,24 @@ class SerlNode(Node):
 
     # ------------------------------------------------------------ topics through the codec
     def topic(self, name: str) -> str:
-        return self.schemas[name].full_name(self.ns)
-
-    def publisher(self, name: str):
+        """The full name of schema `name`'s topic as this node sees it (a private one: this node's own)."""
         s = self.schemas[name]
-        pub = self.create_publisher(s.ros_type(), s.full_name(self.ns), s.qos_profile())
-        self._pubs.append((name, pub, [r for r in s.subscribers if r != "any"]))
+        return s.full_name(self.ns, self.get_name() if s.private else None)
+
+    def publisher(self, name: str, to: str | None = None):
+        """A `send(fields, segments)` for schema `name`. A private topic (`~/jobs`) is node `to`'s own: its
+        discovery is the caller's to check (`endpoint`); `matched()` covers the topics every run has."""
+        s = self.schemas[name]
+        topic = s.full_name(self.ns, to)
+        pub = self.create_publisher(s.ros_type(), topic, s.qos_profile())
+        if not s.private:
+            self._pubs.append((topic, pub, [r for r in s.subscribers if r != "any"]))
 
         def send(header_or_fields: dict, segments: dict | None = None) -> None:
             msg = encode(s, header_or_fields, segments) if s.is_multiarray else encode_json(s, header_or_fields)
             pub.publish(msg)
 
+        send.endpoint = pub
         return send
 
     def subscribe(self, name: str, callback: Callable, dims: dict[str, int] | None = None, group=None):
@@ -159,8 +167,9 @@ class SerlNode(Node):
                 self.drop(name, e)
             self.notify()
 
-        sub = self.create_subscription(s.ros_type(), s.full_name(self.ns), on_msg, s.qos_profile(), callback_group=group)
-        self._subs.append((name, sub, [r for r in s.publishers if r != "any" and r != self.ROLE]))
+        topic = self.topic(name)
+        sub = self.create_subscription(s.ros_type(), topic, on_msg, s.qos_profile(), callback_group=group)
+        self._subs.append((topic, sub, [r for r in s.publishers if r != "any" and r != self.ROLE]))
         return sub
 
     def notify(self) -> None:
@@ -212,8 +221,7 @@ class SerlNode(Node):
         roles. A node's role is its name or its name's prefix before `_<k>` (rollout_worker_2)."""
         return all(self.endpoint_matched(*e, True) for e in self._pubs) and all(self.endpoint_matched(*e, False) for e in self._subs)
 
-    def endpoint_matched(self, name: str, endpoint, roles: list[str], is_publisher: bool) -> bool:
-        topic = self.topic(name)
+    def endpoint_matched(self, topic: str, endpoint, roles: list[str], is_publisher: bool) -> bool:
         peers = self.get_subscriptions_info_by_topic(topic) if is_publisher else self.get_publishers_info_by_topic(topic)
         here = [i for i in peers if "/" + i.node_namespace.strip("/") == self.ns]
         present = all(any(i.node_name == r or i.node_name.startswith(r + "_") for i in here) for r in roles)

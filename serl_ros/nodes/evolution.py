@@ -1,12 +1,12 @@
 """evolution: the population, the PPO operator selector, OPM and synchronization, and the generation loop.
 
 It runs `serl_ros.core.loop.Trainer` — the same loop as `serl-train` — with three proxies instead of the
-in-process parts: rollout workers (jobs out on `jobs`, results back on `rollouts`; a job whose worker goes
+in-process parts: rollout workers (jobs out on each worker's own `~/jobs`, results back on `rollouts`; a job whose worker goes
 silent is given to another one, a late duplicate result is ignored), the learner (`learner_requests` /
 `learner_reports`, `go_requests` / `go_results`, `rl_actor`) and the experience filter (`filter_decisions`).
 
 ROS surface (msg_schemas/): subscribes `rollouts`, `filter_decisions`, `learner_reports`, `go_results`,
-`rl_actor`, `control`, `/diagnostics` (to know the workers); publishes `jobs`, `learner_requests`,
+`rl_actor`, `control`, `/diagnostics` (to know the workers); publishes `<worker>/jobs` (one per worker), `learner_requests`,
 `go_requests`, `generation_reports`, `checkpoint_acks`; heartbeat on `/diagnostics`.
 One generation runs per `run_generation` command from the coordinator.
 """
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import queue
+import re
 import threading
 import time
 from contextlib import contextmanager
@@ -29,12 +30,17 @@ from ..core.loop import Trainer, shapes_for
 from .common import SerlNode, exit_process, result_from_message, run_node, wait_until, with_attempt
 
 
+NODE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")  # a heartbeat naming anything else opens no topic
+
+
 class RemoteExecutor:
-    """Runs jobs on the rollout workers that are alive (heard on /diagnostics within `worker_timeout`)."""
+    """Runs jobs on the rollout workers that are alive (heard on /diagnostics within `worker_timeout`), each
+    on the worker's own jobs topic (`~/jobs`), opened when the worker is first heard."""
 
     def __init__(self, node: "EvolutionNode", worker_timeout: float, job_retry: float = 0.0, in_flight: int = 4):
         self.node, self.timeout, self.retry, self.in_flight = node, worker_timeout, job_retry, in_flight
         self.workers: dict[str, float] = {}  # name → last heartbeat that said its discovery is complete (monotonic)
+        self.sends: dict[str, object] = {}  # name → send() on that worker's own jobs topic
         self.resent = 0
         self.arrivals = 0  # results taken in so far: the run loop wakes on each, to hand out the next job
         self.results: dict[str, object] = {}
@@ -42,16 +48,19 @@ class RemoteExecutor:
         self.completed: set[str] = set()
         self.lost: list[str] = []
         self.duplicates = 0
-        self.send = node.publisher("jobs")
 
     def heartbeat(self, name: str, matched: bool) -> None:
-        """A worker gets jobs once its heartbeat says it has matched us (`jobs`) and its listeners (`rollouts`)."""
+        """A worker's heartbeat. The first opens its jobs topic; it gets jobs once its heartbeat says it has
+        matched us (its jobs topic) and its listeners (`rollouts`), and our writer has matched its reader."""
+        if name not in self.sends:
+            self.sends[name] = self.node.publisher("jobs", to=name)
         if matched or name in self.workers:
             self.workers[name] = time.monotonic()
 
     def alive(self) -> list[str]:
         now = time.monotonic()
-        return sorted(w for w, t in self.workers.items() if now - t < self.timeout)
+        return sorted(w for w, t in self.workers.items()
+                      if now - t < self.timeout and self.sends[w].endpoint.get_subscription_count() > 0)
 
     def on_result(self, h: dict, seg: dict) -> None:
         self.node.trace("result_in", h["job_id"])
@@ -67,7 +76,7 @@ class RemoteExecutor:
 
     def _publish(self, job, worker: str) -> None:
         self.node.trace("job_out", job.job_id)
-        self.send({"job_id": job.job_id, "seed": job.seed, "generation": job.generation, "kind": job.kind.name.lower(),
+        self.sends[worker]({"job_id": job.job_id, "seed": job.seed, "generation": job.generation, "kind": job.kind.name.lower(),
                    "index": job.index, "episodes": job.episodes, "noise": job.noise, "worker": worker,
                    "seed_generation": job.seed_generation}, {"params": job.params})
 
@@ -307,8 +316,9 @@ class EvolutionNode(SerlNode):
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
-            if values.get("role") == "rollout_worker" and st.name.startswith(self.ns + "/"):
-                self.remote_jobs.heartbeat(st.name[len(self.ns) + 1:], values.get("matched") == "1")
+            name = st.name[len(self.ns) + 1:]
+            if values.get("role") == "rollout_worker" and st.name.startswith(self.ns + "/") and NODE_NAME.match(name):
+                self.remote_jobs.heartbeat(name, values.get("matched") == "1")
 
     def on_command(self, f: dict) -> None:
         cmd = f["command"]

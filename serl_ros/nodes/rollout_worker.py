@@ -1,6 +1,6 @@
 """rollout_worker: runs evaluation jobs (actor parameters + episode seeds) and publishes the trajectories.
 
-ROS surface (msg_schemas/): subscribes `jobs` (only those addressed to this node's name); publishes
+ROS surface (msg_schemas/): subscribes its own `~/jobs` (/serl/<this node>/jobs); publishes
 `rollouts`; heartbeat on `/diagnostics`. Knows nothing of evolution or TD3: `serl_ros.core.rollout.run_job`.
 """
 
@@ -9,6 +9,7 @@ from __future__ import annotations
 import queue
 import threading
 
+from ..codec import CodecError
 from ..core.envs import make_env
 from ..core.rollout import EpisodeKind, Job, run_job, shapes_for
 from .common import SerlNode, exit_process, rollout_message, run_node
@@ -33,7 +34,10 @@ class RolloutWorker(SerlNode):
         self.state = "ready"
 
     def on_job(self, h: dict, seg: dict) -> None:
-        if h["worker"] != self.get_name() or h["job_id"] in self.pending or not self.current(h["job_id"], "jobs"):
+        if h["worker"] != self.get_name():  # on this worker's own topic: a foreign or misrouted publisher
+            return self.drop("jobs", CodecError("bad_field", self.topic("jobs"),
+                                                f"job {h['job_id']} is addressed to {h['worker']!r}, not to this worker", "worker"))
+        if h["job_id"] in self.pending or not self.current(h["job_id"], "jobs"):
             return
         self.trace("job_in", h["job_id"])
         if h["generation"] < self.newest:
