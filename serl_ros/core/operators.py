@@ -12,6 +12,8 @@ from typing import Callable
 import torch
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
+from .adam import Adam
+
 
 # ----------------------------------------------------------------------------- OPM
 def sensitivity(actor: torch.nn.Module, states: torch.Tensor) -> torch.Tensor:
@@ -129,7 +131,7 @@ def gradient_optimize(
     mean Q1 (nan when steps = 0)."""
     if steps == 0:
         return float("nan")
-    opt = torch.optim.Adam(actor.parameters(), lr=lr)
+    opt = Adam(actor.parameters(), lr=lr)  # torch.optim.Adam's default update (core/adam.py)
     flags = [p.requires_grad for p in critic.parameters()]
     for p in critic.parameters():
         p.requires_grad_(False)

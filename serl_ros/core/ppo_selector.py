@@ -52,6 +52,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .adam import Adam
+
 __all__ = [
     "OPM",
     "GO",
@@ -282,7 +284,7 @@ class PPOSelector:
             torch.manual_seed(self.seed)
             self.actor = _mlp(STATE_DIM, len(OPERATOR_NAMES), hidden, out_gain=0.01)
             self.critic = _mlp(STATE_DIM, 1, hidden, out_gain=1.0)
-        self.optimizer = torch.optim.Adam(
+        self.optimizer = Adam(  # torch.optim.Adam's default update (core/adam.py)
             list(self.actor.parameters()) + list(self.critic.parameters()), lr=cfg.lr
         )
         self.generator = torch.Generator().manual_seed(self.seed)

@@ -12,8 +12,8 @@ One update (``TD3.update``), with d = terminated (time-limit truncation is store
     every ``policy_delay``-th update:  actor loss = -mean Q1(s, mu(s));
         theta' <- tau * theta + (1 - tau) * theta'  for actor and critics.
 
-Speed (see docs / PERF_NOTES): fused Adam (measured on this CPU: 83 us vs 253 us per critic step for
-foreach), ``zero_grad(set_to_none=True)``, soft updates with one ``torch._foreach_lerp_`` call, the actor
+Speed (see docs / PERF_NOTES): fused Adam (torch's kernel through core/adam.py; measured on this CPU: 83 us
+vs 253 us per critic step for foreach), ``zero_grad(set_to_none=True)``, soft updates with one ``torch._foreach_lerp_`` call, the actor
 loss back-propagated only into the actor's parameters (``backward(inputs=...)`` skips the critic's
 weight gradients), no ``.item()`` in the update.
 
@@ -31,6 +31,8 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+from .adam import Adam
 
 __all__ = ["TD3Config", "Actor", "Critic", "make_actor", "make_critic", "TD3", "mlp", "derive_seed"]
 
@@ -124,13 +126,10 @@ def _frozen_copy(m: nn.Module) -> nn.Module:
     return t
 
 
-def _adam(params, lr: float) -> torch.optim.Adam:
-    # Fused Adam works on CPU in torch >= 2.4 and is ~3x faster per step here than foreach.
-    params = list(params)
-    try:
-        return torch.optim.Adam(params, lr=lr, fused=True)
-    except (RuntimeError, ValueError):  # pragma: no cover - older torch / unsupported device
-        return torch.optim.Adam(params, lr=lr, foreach=True)
+def _adam(params, lr: float) -> Adam:
+    # Fused Adam (torch's kernel) works on CPU in torch >= 2.4 and is ~3x faster per step here than foreach.
+    # core/adam.py, not torch.optim: the same update without torch.optim's 1.1 s import of TorchDynamo.
+    return Adam(params, lr=lr, fused=True)
 
 
 class TD3:
