@@ -16,10 +16,10 @@ CONSOLE_SCRIPTS = [
     "serl-train = serl_ros.train:main",
     "serl-suite = serl_ros.suite:main",
     "coordinator = serl_ros.nodes.coordinator:main",
-    "rollout_worker = serl_ros.nodes.rollout_worker:main",
-    "evolution = serl_ros.nodes.evolution:main",
-    "experience_filter = serl_ros.nodes.experience_filter:main",
-    "learner = serl_ros.nodes.learner:main",
+    "rollout_worker = serl_ros.nodes.launch:rollout_worker",
+    "evolution = serl_ros.nodes.launch:evolution",
+    "experience_filter = serl_ros.nodes.launch:experience_filter",
+    "learner = serl_ros.nodes.launch:learner",
     "serl-memg-eval = serl_ros.memg_eval:main",
 ]
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 
 import pytest
 
@@ -109,3 +110,42 @@ def test_a_workers_own_jobs_topic_is_matched_by_evolution_only():
         for n in nodes:
             n.destroy_node()
         rclpy.shutdown()
+
+
+def test_start_early_joins_the_graph_before_the_node_and_leaves_no_trace(tmp_path):
+    """The nodes' executables (serl_ros/nodes/launch.py) call start_early before importing torch or MuJoCo:
+    a hidden `_boot_<pid>` node exists in the run's namespace from then on (this process's DDS participant),
+    and once run_node has built the real node, in the same context, the hidden one is gone."""
+    import subprocess
+    import sys
+
+    ns = f"/early_{os.getpid()}"
+    code = f"""
+import os, rclpy
+from serl_ros.nodes import common
+
+common.start_early(["x", "--ros-args", "-p", "namespace:={ns}"])
+probe = rclpy.create_node("probe", namespace="/early_probe", use_global_arguments=False)
+boot = ("_boot_" + str(os.getpid()), "{ns}")
+print("before", boot in probe.get_node_names_and_namespaces())
+seen = {{}}
+
+class Filter(common.SerlNode):
+    ROLE = "experience_filter"
+
+    def __init__(self):
+        super().__init__("experience_filter")
+        self.create_timer(0.5, self.look)
+
+    def look(self):
+        names = probe.get_node_names_and_namespaces()
+        seen.update(boot=boot in names, real=("experience_filter", "{ns}") in names)
+        self.stop()
+
+rc = common.run_node(Filter, ["x", "--ros-args", "-p", "namespace:={ns}"])
+print("after", seen.get("boot"), seen.get("real"), rc)
+"""
+    repo = Path(__file__).resolve().parent.parent
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=repo)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["before", "True", "after", "False", "True", "0"], out.stdout + out.stderr[-2000:]

@@ -259,19 +259,42 @@ def _namespace_remap(args: list[str]) -> list[str]:
     return out + ["-r", f"__ns:={ns}"]
 
 
+_BOOT: list = []  # the hidden node start_early() made, until the process's real node exists
+
+
+def start_early(args: list[str] | None = None) -> None:
+    """Join the ROS graph before the heavy imports (torch, MuJoCo): rclpy.init with the node's arguments and a
+    hidden node (`_boot_<pid>`, no parameters, no rosout), which creates this process's DDS participant now,
+    so DDS discovery between the processes of a run goes on while each imports (1.5-3 s here) instead of
+    after. A participant created late was found by the others only at their next periodic announcement: the
+    run's nodes were all built 3.0 s after the coordinator started and matched only at 4.9-5.2 s, the
+    machine idle in between (docs/system.md, "Start-up and shutdown"). run_node then creates the real node
+    in this context and removes the hidden one."""
+    argv = _namespace_remap(list(sys.argv if args is None else args))
+    rclpy.init(args=argv)
+    ns = next(("/" + a.split(":=", 1)[1].strip("/") for a in reversed(argv) if a.startswith("__ns:=")), "/serl")
+    _BOOT.append(rclpy.create_node(f"_boot_{os.getpid()}", namespace=ns, use_global_arguments=False,
+                                   start_parameter_services=False, enable_rosout=False))  # fmt: skip
+
+
 def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None,
              own_signals: bool = False) -> int:
-    """`main()` of every node: init, spin a single-threaded executor, stop cleanly on SIGINT/SIGTERM.
-    With `own_signals` the node handles SIGINT/SIGTERM itself (the coordinator: it must still talk to the
-    others after the signal, to checkpoint and stop them)."""
+    """`main()` of every node: init (unless start_early did), spin a single-threaded executor, stop cleanly
+    on SIGINT/SIGTERM. With `own_signals` the node handles SIGINT/SIGTERM itself (the coordinator: it must
+    still talk to the others after the signal, to checkpoint and stop them)."""
     from rclpy.signals import SignalHandlerOptions
 
-    argv = _namespace_remap(list(sys.argv if args is None else args))
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO if own_signals else SignalHandlerOptions.ALL)
+    if not _BOOT:
+        argv = _namespace_remap(list(sys.argv if args is None else args))
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO if own_signals else SignalHandlerOptions.ALL)
     node = None
     rc = 0
     try:
-        node = factory()
+        try:
+            node = factory()
+        finally:
+            while _BOOT:  # the real node holds the participant now
+                _BOOT.pop().destroy_node()
         node.listen_to_control()
         # One thread runs every callback (each only decodes, checks and stores). With rclpy's
         # MultiThreadedExecutor an evolution node that only waited for results used most of a core, and a
