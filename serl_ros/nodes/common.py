@@ -266,10 +266,10 @@ def start_early(args: list[str] | None = None) -> None:
     """Join the ROS graph before the heavy imports (torch, MuJoCo): rclpy.init with the node's arguments and a
     hidden node (`_boot_<pid>`, no parameters, no rosout), which creates this process's DDS participant now,
     so DDS discovery between the processes of a run goes on while each imports (1.5-3 s here) instead of
-    after. A participant created late was found by the others only at their next periodic announcement: the
-    run's nodes were all built 3.0 s after the coordinator started and matched only at 4.9-5.2 s, the
-    machine idle in between (docs/system.md, "Start-up and shutdown"). run_node then creates the real node
-    in this context and removes the hidden one."""
+    after. Participants created after those imports were matched late: the run's nodes were all built
+    3.0-3.8 s after the coordinator started but matched only at 4.9-5.6 s, the machine idle in between (most
+    likely the others' next periodic DDS announcement; docs/system.md, "Start-up and shutdown"). run_node
+    then creates the real node in this context and removes the hidden one."""
     argv = _namespace_remap(list(sys.argv if args is None else args))
     rclpy.init(args=argv)
     ns = next(("/" + a.split(":=", 1)[1].strip("/") for a in reversed(argv) if a.startswith("__ns:=")), "/serl")
