@@ -99,7 +99,6 @@ _MULTIARRAY_TYPE = "std_msgs/msg/Float32MultiArray"
 _STRING_TYPE = "std_msgs/msg/String"
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _REL_NAME = re.compile(r"^[a-z][a-z0-9_]*(/[a-z][a-z0-9_]*)*$")
-_NODE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _ROS_TYPE = re.compile(r"^([a-z][a-z0-9_]*)/(msg|srv)/([A-Z][A-Za-z0-9]*)$")
 _NAMESPACE = re.compile(r"^/?([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?/?$")
 
@@ -250,7 +249,7 @@ class Schema:
         absolute; a private ``~/jobs`` is the named subscriber node's own, ``/serl/rollout_worker_1/jobs``."""
         name = self.relative_name
         if name.startswith("~/"):
-            if node is None or not _NODE_NAME.match(node):
+            if node is None or not _IDENT.match(node):  # a ROS node name
                 raise ValueError(f"{self.name}: {name} is private to each {'/'.join(self.subscribers)} node: "
                                  f"its full name needs that node's name (a ROS node name), got {node!r}")
             name = f"{node}/{name[2:]}"

@@ -1,13 +1,14 @@
 """evolution: the population, the PPO operator selector, OPM and synchronization, and the generation loop.
 
 It runs `serl_ros.core.loop.Trainer` — the same loop as `serl-train` — with three proxies instead of the
-in-process parts: rollout workers (jobs out on each worker's own `~/jobs`, results back on `rollouts`; a job whose worker goes
-silent is given to another one, a late duplicate result is ignored), the learner (`learner_requests` /
-`learner_reports`, `go_requests` / `go_results`, `rl_actor`) and the experience filter (`filter_decisions`).
+in-process parts: rollout workers (jobs out on each worker's own `~/jobs`, results back on `rollouts`; a job
+whose worker goes silent is given to another one, a late duplicate result is ignored), the learner
+(`learner_requests` / `learner_reports`, `go_requests` / `go_results`, `rl_actor`) and the experience filter
+(`filter_decisions`).
 
 ROS surface (msg_schemas/): subscribes `rollouts`, `filter_decisions`, `learner_reports`, `go_results`,
-`rl_actor`, `control`, `/diagnostics` (to know the workers); publishes `<worker>/jobs` (one per worker), `learner_requests`,
-`go_requests`, `generation_reports`, `checkpoint_acks`; heartbeat on `/diagnostics`.
+`rl_actor`, `control`, `/diagnostics` (to know the workers); publishes `<worker>/jobs` (one per worker),
+`learner_requests`, `go_requests`, `generation_reports`, `checkpoint_acks`; heartbeat on `/diagnostics`.
 One generation runs per `run_generation` command from the coordinator.
 """
 
@@ -15,7 +16,6 @@ from __future__ import annotations
 
 import math
 import queue
-import re
 import threading
 import time
 from contextlib import contextmanager
@@ -28,9 +28,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from ..core.learner import TrainReport
 from ..core.loop import Trainer, shapes_for
 from .common import SerlNode, exit_process, result_from_message, run_node, wait_until, with_attempt
-
-
-NODE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")  # a heartbeat naming anything else opens no topic
 
 
 class RemoteExecutor:
@@ -53,7 +50,10 @@ class RemoteExecutor:
         """A worker's heartbeat. The first opens its jobs topic; it gets jobs once its heartbeat says it has
         matched us (its jobs topic) and its listeners (`rollouts`), and our writer has matched its reader."""
         if name not in self.sends:
-            self.sends[name] = self.node.publisher("jobs", to=name)
+            try:
+                self.sends[name] = self.node.publisher("jobs", to=name)
+            except ValueError:  # not a ROS node name (a foreign heartbeat): no topic, no jobs
+                return
         if matched or name in self.workers:
             self.workers[name] = time.monotonic()
 
@@ -76,9 +76,10 @@ class RemoteExecutor:
 
     def _publish(self, job, worker: str) -> None:
         self.node.trace("job_out", job.job_id)
-        self.sends[worker]({"job_id": job.job_id, "seed": job.seed, "generation": job.generation, "kind": job.kind.name.lower(),
-                   "index": job.index, "episodes": job.episodes, "noise": job.noise, "worker": worker,
-                   "seed_generation": job.seed_generation}, {"params": job.params})
+        self.sends[worker]({"job_id": job.job_id, "seed": job.seed, "generation": job.generation,
+                            "kind": job.kind.name.lower(), "index": job.index, "episodes": job.episodes,
+                            "noise": job.noise, "worker": worker, "seed_generation": job.seed_generation},
+                           {"params": job.params})
 
     def reset(self) -> None:
         """A restore: nothing issued before counts (its results are stale; the same ids come back with the attempt)."""
@@ -316,9 +317,8 @@ class EvolutionNode(SerlNode):
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
-            name = st.name[len(self.ns) + 1:]
-            if values.get("role") == "rollout_worker" and st.name.startswith(self.ns + "/") and NODE_NAME.match(name):
-                self.remote_jobs.heartbeat(name, values.get("matched") == "1")
+            if values.get("role") == "rollout_worker" and st.name.startswith(self.ns + "/"):
+                self.remote_jobs.heartbeat(st.name[len(self.ns) + 1:], values.get("matched") == "1")
 
     def on_command(self, f: dict) -> None:
         cmd = f["command"]
