@@ -149,3 +149,40 @@ print("after", seen.get("boot"), seen.get("real"), rc)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=repo)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["before", "True", "after", "False", "True", "0"], out.stdout + out.stderr[-2000:]
+
+
+def test_evolution_opens_a_jobs_topic_per_worker_heard_and_none_for_a_bad_name():
+    """RemoteExecutor.heartbeat: the first heartbeat of a worker opens <ns>/<worker>/jobs; one whose name is no
+    ROS node name (a foreign publisher on /diagnostics) opens nothing and never counts as alive; a worker
+    counts as alive only once its heartbeat says matched and the writer has matched its reader."""
+    from serl_ros.nodes.common import SerlNode
+    from serl_ros.nodes.evolution import RemoteExecutor
+
+    ns = f"/discexec_{os.getpid()}"
+
+    class Evolution(SerlNode):
+        ROLE = "evolution"
+
+    class Worker(SerlNode):
+        ROLE = "rollout_worker"
+
+    rclpy.init(args=["--ros-args", "-p", f"namespace:={ns}", "-r", f"__ns:={ns}"])
+    nodes = []
+    try:
+        evo = Evolution("evolution")
+        nodes.append(evo)
+        ex = RemoteExecutor(evo, worker_timeout=5.0)
+        ex.heartbeat("bad name/x", True)
+        ex.heartbeat("rollout_worker_3", False)
+        assert list(ex.sends) == ["rollout_worker_3"] and ex.alive() == []
+        assert ex.sends["rollout_worker_3"].endpoint.topic_name == f"{ns}/rollout_worker_3/jobs"
+        ex.heartbeat("rollout_worker_3", True)
+        assert ex.alive() == [], "its heartbeat says matched, but no reader of its topic exists yet"
+        worker = Worker("rollout_worker_3")
+        nodes.append(worker)
+        worker.subscribe("jobs", lambda h, seg: None)
+        assert _spin_until(nodes, lambda: ex.alive() == ["rollout_worker_3"]), "the writer matched the worker's reader"
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.shutdown()
