@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -30,18 +31,29 @@ def _spin_until(nodes, pred, timeout=20.0) -> bool:
         ex.shutdown()
 
 
-def test_an_extra_listener_does_not_complete_discovery():
+@contextmanager
+def ros_in(ns: str):
+    """rclpy initialised with the run's namespace (as a node's command line sets it); yields (roles, nodes):
+    roles["evolution"] / roles["rollout_worker"] are SerlNode classes of that role, and every node appended
+    to `nodes` is destroyed at the end."""
     from serl_ros.nodes.common import SerlNode
 
+    roles = {r: type(r.title().replace("_", ""), (SerlNode,), {"ROLE": r}) for r in ("evolution", "rollout_worker")}
+    rclpy.init(args=["--ros-args", "-p", f"namespace:={ns}", "-r", f"__ns:={ns}"])
+    nodes: list = []
+    try:
+        yield roles, nodes
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.shutdown()
+
+
+def test_an_extra_listener_does_not_complete_discovery():
     ns = f"/disc_{os.getpid()}"
 
-    class Evolution(SerlNode):
-        ROLE = "evolution"
-
-    rclpy.init(args=["--ros-args", "-p", f"namespace:={ns}", "-r", f"__ns:={ns}"])
-    nodes = []
-    try:
-        evo = Evolution("evolution")
+    with ros_in(ns) as (roles, nodes):
+        evo = roles["evolution"]("evolution")
         nodes.append(evo)
         evo.publisher("learner_requests")  # the schema's subscribers: [learner]
         evo.subscribe("rollouts", lambda h, seg: None)  # the schema's publishers: [rollout_worker]
@@ -65,29 +77,16 @@ def test_an_extra_listener_does_not_complete_discovery():
         assert not evo.matched(), "the learner listens, but no rollout worker publishes rollouts yet"
         node("rollout_worker_2").create_publisher(ro.ros_type(), ro.full_name(ns), ro.qos_profile())
         assert _spin_until(nodes, evo.matched), "rollout_worker_2 counts as a rollout worker: discovery is complete"
-    finally:
-        for n in nodes:
-            n.destroy_node()
-        rclpy.shutdown()
 
 
 def test_a_workers_own_jobs_topic_is_matched_by_evolution_only():
     """`~/jobs` is private to each rollout worker: the worker subscribes to <ns>/<its name>/jobs and counts
     as matched only once evolution publishes there (not a foreign publisher, not evolution's topic for
     another worker); evolution's per-worker writers are not part of evolution's own `matched()`."""
-    from serl_ros.nodes.common import SerlNode
-
     ns = f"/discjobs_{os.getpid()}"
 
-    class Evolution(SerlNode):
-        ROLE = "evolution"
-
-    class Worker(SerlNode):
-        ROLE = "rollout_worker"
-
-    rclpy.init(args=["--ros-args", "-p", f"namespace:={ns}", "-r", f"__ns:={ns}"])
-    nodes = []
-    try:
+    with ros_in(ns) as (roles, nodes):
+        Evolution, Worker = roles["evolution"], roles["rollout_worker"]
         worker = Worker("rollout_worker_1")
         evo = Evolution("evolution")
         nodes += [worker, evo]
@@ -106,10 +105,6 @@ def test_a_workers_own_jobs_topic_is_matched_by_evolution_only():
         mine = evo.publisher("jobs", to="rollout_worker_1")
         assert _spin_until(nodes, worker.matched), "evolution publishes on the worker's topic: discovery is complete"
         assert _spin_until(nodes, lambda: mine.endpoint.get_subscription_count() == 1)
-    finally:
-        for n in nodes:
-            n.destroy_node()
-        rclpy.shutdown()
 
 
 def test_start_early_joins_the_graph_before_the_node_and_leaves_no_trace(tmp_path):
@@ -155,20 +150,12 @@ def test_evolution_opens_a_jobs_topic_per_worker_heard_and_none_for_a_bad_name()
     """RemoteExecutor.heartbeat: the first heartbeat of a worker opens <ns>/<worker>/jobs; one whose name is no
     ROS node name (a foreign publisher on /diagnostics) opens nothing and never counts as alive; a worker
     counts as alive only once its heartbeat says matched and the writer has matched its reader."""
-    from serl_ros.nodes.common import SerlNode
     from serl_ros.nodes.evolution import RemoteExecutor
 
     ns = f"/discexec_{os.getpid()}"
 
-    class Evolution(SerlNode):
-        ROLE = "evolution"
-
-    class Worker(SerlNode):
-        ROLE = "rollout_worker"
-
-    rclpy.init(args=["--ros-args", "-p", f"namespace:={ns}", "-r", f"__ns:={ns}"])
-    nodes = []
-    try:
+    with ros_in(ns) as (roles, nodes):
+        Evolution, Worker = roles["evolution"], roles["rollout_worker"]
         evo = Evolution("evolution")
         nodes.append(evo)
         ex = RemoteExecutor(evo, worker_timeout=5.0)
@@ -182,7 +169,3 @@ def test_evolution_opens_a_jobs_topic_per_worker_heard_and_none_for_a_bad_name()
         nodes.append(worker)
         worker.subscribe("jobs", lambda h, seg: None)
         assert _spin_until(nodes, lambda: ex.alive() == ["rollout_worker_3"]), "the writer matched the worker's reader"
-    finally:
-        for n in nodes:
-            n.destroy_node()
-        rclpy.shutdown()
