@@ -22,10 +22,6 @@ from typing import Any, Iterable
 
 import torch
 
-_GROUP_KEYS = ("lr", "betas", "eps", "weight_decay", "amsgrad", "maximize", "foreach", "capturable",
-               "differentiable", "fused", "decoupled_weight_decay")  # fmt: skip  # torch.optim.Adam's, in its order
-
-
 class Adam:
     """``torch.optim.Adam(params, lr, betas, eps, fused=fused)`` for one group of dense float parameters."""
 

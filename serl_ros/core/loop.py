@@ -103,8 +103,6 @@ class LocalFilter:
         return accepted
 
 
-
-
 class _Timer:
     def __init__(self, stats: GenerationStats, phase: str):
         self.stats, self.phase = stats, phase

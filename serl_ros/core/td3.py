@@ -13,9 +13,9 @@ One update (``TD3.update``), with d = terminated (time-limit truncation is store
         theta' <- tau * theta + (1 - tau) * theta'  for actor and critics.
 
 Speed (see docs / PERF_NOTES): fused Adam (torch's kernel through core/adam.py; measured on this CPU: 83 us
-vs 253 us per critic step for foreach), ``zero_grad(set_to_none=True)``, soft updates with one ``torch._foreach_lerp_`` call, the actor
-loss back-propagated only into the actor's parameters (``backward(inputs=...)`` skips the critic's
-weight gradients), no ``.item()`` in the update.
+vs 253 us per critic step for foreach), ``zero_grad(set_to_none=True)``, soft updates with one
+``torch._foreach_lerp_`` call, the actor loss back-propagated only into the actor's parameters
+(``backward(inputs=...)`` skips the critic's weight gradients), no ``.item()`` in the update.
 
 All randomness is explicit: network initialisation from a seed (global RNG untouched) and target
 smoothing noise from the agent's own ``torch.Generator``. This module never imports rclpy.

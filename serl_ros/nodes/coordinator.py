@@ -284,7 +284,7 @@ class Coordinator(SerlNode):
         self.trace("ckpt_out", str(g))
         missing = lambda: [n for n in STATEFUL if (n, g, "checkpoint") not in self.acks]  # noqa: E731
         deadline = time.monotonic() + 120.0
-        lost = lambda: self.learner_lost() or bool(self.stalled())  # noqa: E731
+        lost = lambda: bool(self.lost_cause())  # noqa: E731
         while not wait_until(lambda: not missing(), self.retry, lost, self.changed):
             if lost() or time.monotonic() > deadline:
                 self.get_logger().error(f"checkpoint of generation {g}: no answer from {missing()}")
@@ -316,6 +316,14 @@ class Coordinator(SerlNode):
         child = self.children.get("learner")
         return ((child is not None and child.poll() is not None) or self.node_states().get("learner") != "ok"
                 or (bool(pid) and pid != self.learner_pid))
+
+    def lost_cause(self) -> str:
+        """Why the run must go back to the last checkpoint with a new learner ("learner lost", or "stalled
+        (...)" for a lost message), or "" while it may go on."""
+        if self.learner_lost():
+            return "learner lost"
+        stall = self.stalled()
+        return f"stalled ({stall})" if stall else ""
 
     def stalled(self) -> str:
         """Why the run waits on a message that will not come, or "" (from the heartbeats; `stall_timeout`).
@@ -454,7 +462,7 @@ class Coordinator(SerlNode):
             g = self.generation + 1
             self.send_control({"command": "run_generation", "generation": g, "checkpoint_dir": ""})
             started = asked = time.monotonic()
-            stall = ""
+            cause = ""
             if plot_due:  # the last test's curve, drawn while generation g begins with rollouts: off the critical path
                 self.run.plot(title)
                 plotted, plot_due = self.generation, False
@@ -469,10 +477,8 @@ class Coordinator(SerlNode):
                 if limit and time.monotonic() - started > limit:
                     raise RuntimeError(f"generation {g} took more than generation_timeout = {limit:.0f} s (node logs in "
                                        f"{self.run.path}); continue with resume:={self.run.path}")
-                if self.learner_lost():
-                    break
-                stall = self.stalled()
-                if stall:
+                cause = self.lost_cause()
+                if cause:
                     break
                 if any(n in self.dead_children() for n in REQUIRED):
                     self.check_children()
@@ -482,7 +488,7 @@ class Coordinator(SerlNode):
                         raise RuntimeError(f"node {n} is {states.get(n)} during generation {g}; continue the run with "
                                            f"resume:={self.run.path} from its last checkpoint")
             if g not in self.reports:  # the learner was lost, or a message: back to the last checkpoint, with a new learner
-                self.restart_learner(g, cause=f"stalled ({stall})" if stall else "learner lost")
+                self.restart_learner(g, cause=cause)
                 last_ckpt, plotted = time.monotonic(), -1
                 continue
             row = self.reports[g]
@@ -502,9 +508,8 @@ class Coordinator(SerlNode):
                 self.checkpoint_asked.clear()
                 if self.checkpoint():
                     last_ckpt = time.monotonic()
-                elif (self.learner_lost() or self.stalled()) and not self.stop_asked.is_set():  # as during a generation:
-                    stall = self.stalled()  # back to the last checkpoint, and on from there
-                    self.restart_learner(g, f"the checkpoint of generation {g}", f"stalled ({stall})" if stall and not self.learner_lost() else "learner lost")
+                elif (cause := self.lost_cause()) and not self.stop_asked.is_set():  # as during a generation: back
+                    self.restart_learner(g, f"the checkpoint of generation {g}", cause)  # to the last checkpoint, and on
                     last_ckpt, plotted = time.monotonic(), -1
                     done = False
         if self.generation and not done and not (self.run.checkpoint_file.exists() and
