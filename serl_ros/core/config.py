@@ -49,9 +49,15 @@ VARIANTS: dict[str, Variant] = {
 }
 
 
-def _p(default: Any, help: str, check: Callable[[Any], bool] | None = None, rule: str = "") -> Any:
-    """A parameter: default, one-line description, a range check and the allowed range in words."""
-    return field(default=default, metadata={"help": help, "check": check, "rule": rule})
+def _p(default: Any, help: str, check: Callable[[Any], bool] | None = None, rule: str = "",
+       bounds: tuple[float, float] | None = None) -> Any:
+    """A parameter: default, one-line description, a range check, the allowed range in words and, for a
+    number checked by a lambda, its inclusive bounds as ROS describes a range (see `ros_bounds`)."""
+    return field(default=default, metadata={"help": help, "check": check, "rule": rule, "bounds": bounds})
+
+
+INT_MAX = 2**63 - 1  # the ends of a ROS range with no upper bound
+FLOAT_MAX = 1.7976931348623157e308
 
 
 def _pos(x: Any) -> bool:
@@ -81,7 +87,7 @@ class Config:
     # --- the run
     variant: str = _p("serl_os_ef", "algorithm variant", lambda v: v in VARIANTS, "one of " + ", ".join(VARIANTS))
     env_id: str = _p("Hopper-v5", "gymnasium environment id (HalfCheetah/Hopper/Walker2d/Ant -v5|-v4, AntMaze_*-v5, any Box-action id)")
-    seed: int = _p(0, "random seed of the run", lambda v: 0 <= v < 2**31, "0 <= seed < 2^31")
+    seed: int = _p(0, "random seed of the run", lambda v: 0 <= v < 2**31, "0 <= seed < 2^31", (0, 2**31 - 1))
     total_frames: int = _p(1_000_000, "budget T in environment steps (all population, OPM and RL episodes count)", _pos, "> 0")
     max_episode_steps: int = _p(0, "episode step limit; 0 keeps the environment's own", _nonneg, ">= 0")
     torch_threads: int = _p(0, "torch intra-op threads; 0 = all cores", _nonneg, ">= 0")
@@ -97,7 +103,7 @@ class Config:
                      "or auto (cuda when torch sees a GPU); rollouts and the population stay on the CPU", _device_ok,
                      "cpu, cuda, cuda:N or auto")
     # --- population (Table III)
-    population_size: int = _p(10, "N, number of actors in the population", lambda v: v >= 2, ">= 2")
+    population_size: int = _p(10, "N, number of actors in the population", lambda v: v >= 2, ">= 2", (2, INT_MAX))
     elites: int = _p(-1, "elite individuals passed unchanged (psi*N); -1 = the variant's own (pderl: 20 % of N on "
                      "Hopper, Walker2d and Ant, 10 % elsewhere, at least 1, as PDERL's code; the others: 2, Table III)",
                      _nonneg, ">= 0 and < population_size, or -1 for the variant's own")
@@ -113,8 +119,8 @@ class Config:
     hidden_sizes: list = _p((256, 256), "hidden layer sizes of every actor and critic", _sizes, "a non-empty list of positive ints")
     actor_lr: float = _p(3e-4, "TD3 actor learning rate", _pos, "> 0")
     critic_lr: float = _p(3e-4, "TD3 critic learning rate", _pos, "> 0")
-    gamma: float = _p(0.99, "discount factor", lambda v: 0.0 <= v < 1.0, "0 <= gamma < 1")
-    tau: float = _p(0.005, "target network soft-update rate", lambda v: 0.0 < v <= 1.0, "0 < tau <= 1")
+    gamma: float = _p(0.99, "discount factor", lambda v: 0.0 <= v < 1.0, "0 <= gamma < 1", (0.0, 1.0))
+    tau: float = _p(0.005, "target network soft-update rate", lambda v: 0.0 < v <= 1.0, "0 < tau <= 1", (0.0, 1.0))
     policy_noise: float = _p(0.2, "target policy smoothing noise (x max_action)", _nonneg, ">= 0")
     noise_clip: float = _p(0.5, "target noise clip (x max_action)", _nonneg, ">= 0")
     policy_delay: int = _p(2, "critic updates per actor update", _pos, ">= 1")
@@ -126,7 +132,7 @@ class Config:
     # --- dynamic mixed sampling (eq. 24-25)
     k: float = _p(0.2, "k of m = k(1 - t/T)", _prob, "0 <= k <= 1")
     # --- experience filter (Algorithm 1)
-    beta: float = _p(0.25, "beta, the filter's tolerance", lambda v: 0.0 < v < 1.0, "0 < beta < 1")
+    beta: float = _p(0.25, "beta, the filter's tolerance", lambda v: 0.0 < v < 1.0, "0 < beta < 1", (0.0, 1.0))
     # --- opposite-based proximal mutation (eq. 21-23)
     sigma: float = _p(0.0, "mutation magnitude: x ~ N(0, sigma^2 I); 0 = the variant's own (pderl: 0.05, PDERL's "
                       "mut_mag default; the others: 0.01, Table III)", _pos, "> 0, or 0 for the variant's own")
@@ -151,7 +157,7 @@ class Config:
     # --- PPO operator selector (Table IV)
     ppo_hidden: list = _p((64, 32), "PPO actor and critic hidden sizes", _sizes, "a non-empty list of positive ints")
     ppo_lr: float = _p(3e-4, "PPO Adam learning rate", _pos, "> 0")
-    ppo_gamma: float = _p(0.99, "PPO discount", lambda v: 0.0 <= v <= 1.0, "0 <= gamma <= 1")
+    ppo_gamma: float = _p(0.99, "PPO discount", lambda v: 0.0 <= v <= 1.0, "0 <= gamma <= 1", (0.0, 1.0))
     ppo_clip: float = _p(0.2, "PPO clip range", _pos, "> 0")
     ppo_gae_lambda: float = _p(0.95, "GAE lambda", _prob, "0 <= lambda <= 1")
     ppo_epochs: int = _p(4, "PPO epochs per update", _pos, ">= 1")
@@ -264,6 +270,33 @@ def param_help(name: str) -> str:
     f = FIELDS[name]
     rule = f.metadata["rule"]
     return f.metadata["help"] + (f" ({rule})" if rule else "")
+
+
+def _bounds_of(check: Callable | None, kind: type, explicit: tuple | None) -> tuple[float, float] | None:
+    if explicit is not None:
+        return explicit
+    top = INT_MAX if kind is int else FLOAT_MAX
+    if check is _pos:
+        return (1, top) if kind is int else (0.0, top)  # a float > 0: the inclusive hull; the rule says "> 0"
+    if check is _nonneg:
+        return (0, top) if kind is int else (0.0, top)
+    if check is _prob:
+        return (0.0, 1.0)
+    return None
+
+
+def ros_bounds(name: str) -> tuple[float, float] | None:
+    """The inclusive [from, to] of a numeric parameter's range, as a ROS ParameterDescriptor states it
+    (IntegerRange / FloatingPointRange), from the same check the validation uses; None when there is none
+    (a string, a list, a set of values). An open end (`> 0`) is its closed hull here; the descriptor's
+    additional_constraints carry the exact rule."""
+    if name in SYSTEM:
+        p = SYSTEM[name]
+        kind = type(p.default)
+        return _bounds_of(p.check, kind, p.bounds) if kind in (int, float) else None
+    f = FIELDS[name]
+    kind = _TYPES[name]
+    return _bounds_of(f.metadata["check"], kind, f.metadata["bounds"]) if kind in (int, float) else None
 
 
 def _coerce(name: str, value: Any) -> Any:
@@ -383,6 +416,8 @@ class SystemParam:
     check: Callable[[Any], bool] | None = None
     rule: str = ""
     used_by: str = "every node"
+    live: bool = False  # a running node takes a new value (`ros2 param set`); the others are read-only
+    bounds: tuple[float, float] | None = None  # for a check by lambda: its inclusive range (ros_bounds)
 
 
 _ROS_NAME = re.compile(r"/?[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*/?")
@@ -403,32 +438,33 @@ SYSTEM: dict[str, SystemParam] = {
                              used_by="coordinator, learner"),
     "spawn": SystemParam(True, "start the other nodes as child processes (false: wait for nodes started elsewhere)",
                          used_by="coordinator"),
-    "workers": SystemParam(1, "number of rollout workers to spawn", lambda n: n >= 1, ">= 1", used_by="coordinator"),
+    "workers": SystemParam(1, "number of rollout workers to spawn", lambda n: n >= 1, ">= 1", used_by="coordinator",
+                           bounds=(1, INT_MAX)),
     "heartbeat_timeout": SystemParam(5.0, "seconds without a heartbeat after which a node is reported stale", _pos,
-                                     "> 0", used_by="coordinator"),
+                                     "> 0", used_by="coordinator", live=True),
     "start_timeout": SystemParam(120.0, "seconds to wait for the nodes of the run to appear", _pos, "> 0",
                                  used_by="coordinator"),
     "generation_timeout": SystemParam(0.0, "fail the run when one generation takes longer than this many seconds "
-                                           "(0: no limit)", _nonneg, ">= 0", used_by="coordinator"),
+                                           "(0: no limit)", _nonneg, ">= 0", used_by="coordinator", live=True),
     "command_retry": SystemParam(10.0, "seconds after which run_generation, checkpoint or restore is sent again while "
                                        "its answer has not come (the command or the answer may be lost)", _pos, "> 0",
-                                 used_by="coordinator"),
+                                 used_by="coordinator", live=True),
     "stall_timeout": SystemParam(60.0, "seconds after which a run that waits on a lost message (the learner for the "
                                        "data of a request; evolution for the filter's decisions, or for a learner "
                                        "with no request in hand) goes back to the last checkpoint with a new learner "
-                                       "(0: never)", _nonneg, ">= 0", used_by="coordinator"),
+                                       "(0: never)", _nonneg, ">= 0", used_by="coordinator", live=True),
     "restart_limit": SystemParam(3, "restarts of the learner (and of each spawned rollout worker) allowed within "
                                     "restart_window; one more fails the run (exit 1)", _nonneg, ">= 0",
-                                 used_by="coordinator"),
+                                 used_by="coordinator", live=True),
     "restart_window": SystemParam(600.0, "seconds over which restart_limit counts", _pos, "> 0",
-                                  used_by="coordinator"),
+                                  used_by="coordinator", live=True),
     "worker_timeout": SystemParam(5.0, "seconds without a heartbeat after which a rollout worker is lost", _pos,
-                                  "> 0", used_by="evolution"),
+                                  "> 0", used_by="evolution", live=True),
     "jobs_in_flight": SystemParam(4, "jobs sent ahead to each rollout worker before its first result is back",
-                                  lambda n: n >= 1, ">= 1", used_by="evolution"),
+                                  lambda n: n >= 1, ">= 1", used_by="evolution", bounds=(1, INT_MAX)),
     "job_retry": SystemParam(60.0, "seconds after which a job with no result is sent again, to the same live worker "
                                    "(a lost message; the late duplicate is ignored); 0: never", _nonneg, ">= 0",
-                             used_by="evolution"),
+                             used_by="evolution", live=True),
 }
 
 # Keys that belong to the ROS node system, accepted in shared parameter files and checked, but not used, by the

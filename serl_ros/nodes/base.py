@@ -17,12 +17,16 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from ..codec import CodecError, DropCounter, check_size, decode, decode_json, encode, encode_json, load_schemas, read_heartbeat
-from ..core.config import FIELDS, SYSTEM, ConfigError, from_dict, param_help, param_type, system_help, system_values
+from ..core.config import (FIELDS, SYSTEM, ConfigError, from_dict, param_help, param_type, ros_bounds, system_help,
+                           system_values)
 from .auth import KEY_ENV, KEY_FILE, RunKey
 from .faults import Faults, LoseOnce
 from .ids import attempt_of
@@ -31,6 +35,22 @@ from .trace import Trace
 _PTYPE = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
           list: ParameterType.PARAMETER_INTEGER_ARRAY}
+
+def _descriptor(name: str, read_only: bool) -> ParameterDescriptor:
+    """A parameter's final descriptor, from the table serl-train's --list-params prints: its type, its range
+    (IntegerRange / FloatingPointRange, where the rule is one), the exact rule as additional_constraints."""
+    system = name in SYSTEM
+    kind = type(SYSTEM[name].default) if system else param_type(name)
+    d = ParameterDescriptor(description=system_help(name) if system else param_help(name), type=_PTYPE[kind],
+                            read_only=read_only,
+                            additional_constraints=SYSTEM[name].rule if system else FIELDS[name].metadata["rule"])
+    bounds = ros_bounds(name)
+    if bounds is not None and kind is int:
+        d.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]), step=0)]
+    elif bounds is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]), to_value=float(bounds[1]), step=0.0)]
+    return d
+
 
 class SerlNode(Node):
     """A node of one serl_ros run. Subclasses set ROLE and call `setup()` for their own parameters."""
@@ -65,6 +85,8 @@ class SerlNode(Node):
         except ConfigError as e:
             self.get_logger().fatal(f"bad parameter: {e}")
             raise SystemExit(2)
+        self._describe_parameters()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.ns = "/" + str(self.extra["namespace"]).strip("/")
         self.schemas = load_schemas()
         self.drops = DropCounter()
@@ -91,6 +113,44 @@ class SerlNode(Node):
         self.create_timer(float(self.extra["heartbeat_period"]), self._heartbeat)
         # until discovery is complete, heartbeats go out every 0.1 s: the run starts as soon as all have matched
         self._early = self.create_timer(0.1, self._early_heartbeat)
+
+    # ------------------------------------------------------------ parameters as ROS describes them
+    def _describe_parameters(self) -> None:
+        """Once every value is checked: each parameter takes its checked value (an int from YAML for a float
+        parameter becomes the float; a "variant's own" 0 becomes the value it stands for) and its final
+        descriptor, from the same table serl-train's --list-params prints: the type (no longer dynamic), the
+        range (IntegerRange / FloatingPointRange), the exact rule as additional_constraints, and read_only
+        for every parameter a running node cannot take a new value of (all but the `live` system ones)."""
+        resolved = self.cfg.to_dict()
+        for pname in [*FIELDS, *SYSTEM]:
+            system = pname in SYSTEM
+            value = self.extra[pname] if system else resolved[pname]
+            self.set_descriptor(pname, _descriptor(pname, False), Parameter(pname, value=value).get_parameter_value())
+            if list(np.atleast_1d(self.get_parameter(pname).value)) != list(np.atleast_1d(value)):
+                self.set_parameters([Parameter(pname, value=value)])  # in range already, not the checked value
+            if not (system and SYSTEM[pname].live):
+                self.set_descriptor(pname, _descriptor(pname, True))
+
+    def _on_set_parameters(self, params: list) -> SetParametersResult:
+        """`ros2 param set` on a running node: only the `live` system parameters get here (ROS refuses the
+        read-only ones itself, naming them); a new value is checked like a starting one and refused with
+        the same words, or taken at once (`on_parameter`)."""
+        checked = {}
+        for p in params:
+            if p.name not in SYSTEM or not SYSTEM[p.name].live:
+                return SetParametersResult(successful=False, reason=f"parameter '{p.name}' cannot change while the node runs")
+            try:
+                checked[p.name] = system_values({p.name: p.value})[p.name]
+            except ConfigError as e:
+                return SetParametersResult(successful=False, reason=str(e))
+        for name, value in checked.items():
+            self.extra[name] = value
+            self.get_logger().info(f"parameter '{name}' = {value} from now on")
+            self.on_parameter(name, value)
+        return SetParametersResult(successful=True)
+
+    def on_parameter(self, name: str, value: Any) -> None:
+        """A live system parameter took a new value (subclasses that cache one refresh it here)."""
 
     # ------------------------------------------------------------ the run key (nodes/auth.py)
     KEY_WAIT = 120.0  # seconds a node started with run_dir waits for the coordinator to write run.key

@@ -72,12 +72,14 @@ def single_thread_env(exe: str, sync_mode: str, torch_threads: int) -> dict[str,
 class Coordinator(SerlNode):
     ROLE = "coordinator"
 
+    # live parameters (`ros2 param set` on the running coordinator takes effect at the next look)
+    timeout = property(lambda self: float(self.extra["heartbeat_timeout"]))
+    retry = property(lambda self: float(self.extra["command_retry"]))
+    stall_timeout = property(lambda self: float(self.extra["stall_timeout"]))
+
     def __init__(self):
         super().__init__("coordinator")
         x = self.extra
-        self.timeout = float(x["heartbeat_timeout"])
-        self.retry = float(x["command_retry"])
-        self.stall_timeout = float(x["stall_timeout"])
         # the run directory (created, or continued with resume:=DIR)
         try:
             if x["resume"]:

@@ -480,6 +480,12 @@ class EvolutionNode(SerlNode):
             self.checkpoints[f["id"]] = ack
         self.send_ack(ack)
 
+    def on_parameter(self, name: str, value) -> None:
+        if name == "worker_timeout":
+            self.remote_jobs.timeout = float(value)
+        elif name == "job_retry":
+            self.remote_jobs.retry = float(value)
+
     def health(self) -> dict:
         return {"generation": self.trainer.generation, "frames": self.trainer.frames, "workers": ",".join(self.remote_jobs.alive()),
                 "workers_lost": ",".join(self.remote_jobs.lost), "duplicate_results": self.remote_jobs.duplicates,
