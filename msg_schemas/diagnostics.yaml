@@ -16,17 +16,17 @@ fields:
   name:
     type: str
     min_length: 1
-    description: "'<namespace>/<node name>' for a node's own heartbeat, '<namespace>/coordinator/supervision/<node name>' for the coordinator's view of it"
+    description: "'serl_ros: <namespace>/<node name>' for a node's own heartbeat, 'serl_ros: <namespace>/coordinator/supervision/<node name>' for the coordinator's view of it (codec.status_name); an aggregator groups a run with startswith 'serl_ros: <namespace>/'"
   level:
     type: int
     enum: [0, 1, 2, 3]
-    description: DiagnosticStatus level (OK=0, WARN=1, ERROR=2, STALE=3)
+    description: "DiagnosticStatus level: a heartbeat is OK, WARN while its node drops messages (for 10 s after the latest drop, the message naming its topic and reason), ERROR for a failed node or a failed checkpoint; a supervision entry is OK, or STALE for a node that is stale or missing"
   message:
     type: str
     description: a human-readable summary
   hardware_id:
     type: str
-    description: "'<host>:<pid>' of the node for a heartbeat; the run's namespace for a supervision entry"
+    description: "the host the node runs on (the same across its restarts; its pid is the `pid` value); for a supervision entry, the coordinator's host"
   values:
     type: list[dict]
     description: "key/value pairs (strings): generation, state, and the drop counters (DropCounter.as_dict)"

@@ -1154,6 +1154,23 @@ def check_fresh(header: Mapping[str, Any], current_generation: int, *, topic: st
                          field)  # fmt: skip
 
 
+STATUS_PREFIX = "serl_ros: "  # every DiagnosticStatus a serl_ros node sends is named "serl_ros: <ns>/<node>..."
+
+
+def status_name(namespace: str, node: str) -> str:
+    """The name of a node's heartbeat on /diagnostics: ``serl_ros: /serl/learner``. A diagnostic_aggregator
+    analyzer groups a run's statuses with ``startswith: ['serl_ros: /serl/']`` (or all serl_ros runs with
+    ``['serl_ros']``); the coordinator's view of a node is ``serl_ros: /serl/coordinator/supervision/<node>``."""
+    return f"{STATUS_PREFIX}{namespace.rstrip('/')}/{node}"
+
+
+def status_node(name: str, namespace: str) -> str:
+    """The node a status of run `namespace` is about: ``learner`` for its heartbeat, ``coordinator/supervision/
+    learner`` for the coordinator's view of it, "" for any other name (another run's, another package's)."""
+    head = status_name(namespace, "")
+    return name[len(head):] if name.startswith(head) else ""
+
+
 def heartbeat_key(schema: Schema, key: str) -> HeartbeatKey | None:
     """The declared heartbeat key `key` is an instance of (exact names first), or None."""
     hb = schema.heartbeat.get(key)
@@ -1202,6 +1219,7 @@ class DropCounter:
     def __init__(self) -> None:
         self._counts: dict[tuple[str, str], int] = {}
         self._lock = threading.Lock()
+        self.last: tuple[str, str] = ("", "")  # (topic, reason) of the latest drop
 
     def record(self, topic: str, err: BaseException) -> str:
         """Count one drop on ``topic`` and return its log line."""
@@ -1209,6 +1227,7 @@ class DropCounter:
         with self._lock:
             key = (topic, reason)
             self._counts[key] = n = self._counts.get(key, 0) + 1
+            self.last = key
             total = sum(self._counts.values())
         return f"dropped a message on {topic}: {err} (drop {n} for {reason} there, {total} in all)"
 

@@ -47,7 +47,7 @@ import numpy as np
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String  # noqa: E402
 
@@ -460,6 +460,7 @@ class Injector:
         self.heartbeats: dict[str, dict] = {}  # node → last values
         self.last_seen: dict[str, float] = {}
         self.pids: dict[str, set] = {}
+        self.warnings: dict[str, list[str]] = {}  # node → the messages of its WARN heartbeats
         st = SCHEMAS["status"]
         self.node.create_subscription(String, st.full_name(ns), self.on_status, st.qos_profile())
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diag, SCHEMAS["diagnostics"].qos_profile())
@@ -483,14 +484,14 @@ class Injector:
     def on_diag(self, msg: DiagnosticArray) -> None:
         now = time.monotonic()
         for st in msg.status:
-            if not st.name.startswith(self.ns + "/"):
-                continue
-            name = st.name[len(self.ns) + 1:]
+            name = codec.status_node(st.name, self.ns)
             if name in NODES:  # a node's own heartbeat (not the coordinator's supervision entries)
                 values = {kv.key: kv.value for kv in st.values}
                 self.heartbeats[name] = values
                 self.last_seen[name] = now
                 self.pids.setdefault(name, set()).add(values.get("pid"))
+                if st.level == DiagnosticStatus.WARN:
+                    self.warnings.setdefault(name, []).append(st.message)
 
     def drops(self, node: str) -> Counter:
         """(topic, reason) → count, from the node's last heartbeat."""
@@ -580,6 +581,7 @@ def bad_run(tmp_path_factory):
         if not inj.spin_until(lambda: inj.status.get("state") == "paused", 30.0):
             pytest.fail(f"the run did not pause (status {inj.status}):\n{tail()}")
         res["timeline"]["malformed_at_generation"] = inj.status.get("generation")
+        res["timeline"]["warned_before"] = sorted(inj.warnings)
         sent_on: Counter = Counter()
 
         def send(topic: str, msg, sign: bool = True) -> None:
@@ -681,6 +683,18 @@ def test_no_other_drops(bad_run, node):
     assert not extra, f"{node} dropped messages the test did not inject: {extra}"
     total = bad_run["injector"].heartbeats[node].get("drops")
     assert total is not None and int(total) == sum(got.values()), f"{node}: 'drops' = {total}, per topic {dict(got)}"
+
+
+def test_a_dropping_node_is_warn_on_diagnostics(bad_run):
+    """A node that drops messages says so at the level ROS tools read: its heartbeat turns WARN, with a
+    message naming the latest topic and reason; no node was WARN before the injection."""
+    inj = bad_run["injector"]
+    assert bad_run["timeline"]["warned_before"] == []
+    for node in NODES:
+        if sum(inj.drops(node).values()) == 0:
+            continue
+        assert inj.warnings.get(node), f"{node} dropped messages but its heartbeat never turned WARN"
+        assert any("dropping messages" in m and f"{bad_run['ns']}/" in m for m in inj.warnings[node]), inj.warnings[node][:3]
 
 
 def test_drop_keys_name_the_full_topic(bad_run):

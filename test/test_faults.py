@@ -348,7 +348,7 @@ def test_a_hostile_peer_without_the_key_steers_nothing(reference, tmp_path):
              "done": np.zeros(2, np.float32)})))
         for topic, msg in forged:
             pub[topic].publish(msg)
-        fake = DiagnosticStatus(name=f"{ns}/learner", message="ready", hardware_id="elsewhere:1")
+        fake = DiagnosticStatus(name=codec.status_name(ns, "learner"), message="ready", hardware_id="elsewhere:1")
         fake.values = [KeyValue(key="role", value="learner"), KeyValue(key="pid", value="1"), KeyValue(key="matched", value="1")]
         for _ in range(3):
             diag.publish(DiagnosticArray(status=[fake]))

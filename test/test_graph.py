@@ -219,7 +219,7 @@ def system(tmp_path_factory):
 
         def on_diag(msg) -> None:
             for st in msg.status:
-                node = st.name[len(ns) + 1:] if st.name.startswith(ns + "/") else ""
+                node = codec.status_node(st.name, ns)
                 if node and "/" not in node:  # a node's own heartbeat (not the coordinator's supervision entries)
                     beats.setdefault(node, []).append(st)
 

@@ -11,6 +11,7 @@ import csv
 import os
 import re
 import signal
+import socket
 import subprocess
 import time
 from pathlib import Path
@@ -18,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from nodesys import leftover_processes, params_text, stop_process_group
+from serl_ros import codec
 from serl_ros.core.metrics import TIMING_COLUMNS
 from serl_ros.train import main as train_main
 
@@ -245,14 +247,16 @@ def test_silent_node_is_reported_and_a_late_duplicate_is_ignored(reference, tmp_
     node = rclpy.create_node("stall_probe", context=ctx)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
-    seen = {"diag_error": None, "status_stale": None, "first_rollout": None, "ok_before": False}
+    seen = {"diag_stale": None, "hardware_ids": set(), "status_stale": None, "first_rollout": None, "ok_before": False}
     stopped_at = [None]
 
     def on_diag(msg):
         for st in msg.status:
-            if (st.name == f"{ns}/coordinator/supervision/rollout_worker_2" and st.level == DiagnosticStatus.ERROR
-                    and stopped_at[0] is not None):
-                seen["diag_error"] = seen["diag_error"] or time.monotonic()
+            if (st.name == codec.status_name(ns, "coordinator/supervision/rollout_worker_2")
+                    and st.level == DiagnosticStatus.STALE and stopped_at[0] is not None):
+                seen["diag_stale"] = seen["diag_stale"] or time.monotonic()
+            if st.name == codec.status_name(ns, "rollout_worker_2"):
+                seen["hardware_ids"].add(st.hardware_id)
 
     def on_status(msg):
         state = json.loads(msg.data)["nodes"].get("rollout_worker_2")
@@ -281,7 +285,7 @@ def test_silent_node_is_reported_and_a_late_duplicate_is_ignored(reference, tmp_
         stopped_at[0] = time.monotonic()
         replay.publish(seen["first_rollout"])  # generation 1's result, long after generation 1
         # until both reports came (a generous bound, only so that a broken supervision fails instead of hanging)
-        while not (seen["diag_error"] and seen["status_stale"]) and time.monotonic() - stopped_at[0] < 120:
+        while not (seen["diag_stale"] and seen["status_stale"]) and time.monotonic() - stopped_at[0] < 120:
             ex.spin_once(timeout_sec=0.1)
         os.kill(victim, signal.SIGCONT)
         deadline = time.monotonic() + 180
@@ -294,7 +298,8 @@ def test_silent_node_is_reported_and_a_late_duplicate_is_ignored(reference, tmp_
         rclpy.shutdown(context=ctx)
     assert proc.returncode == 0, out[-3000:]
     assert seen["ok_before"], "the status never said rollout_worker_2 was ok before it was stopped"
-    for what in ("diag_error", "status_stale"):
+    assert seen["hardware_ids"] == {socket.gethostname()}, seen["hardware_ids"]
+    for what in ("diag_stale", "status_stale"):
         assert seen[what] is not None, f"no {what} report within 120 s of SIGSTOP"
     assert algorithmic(rows(tmp_path / "run")) == expected
 

@@ -24,7 +24,8 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from ..codec import CodecError, DropCounter, check_size, decode, decode_json, encode, encode_json, load_schemas, read_heartbeat
+from ..codec import (CodecError, DropCounter, check_size, decode, decode_json, encode, encode_json, load_schemas,
+                     read_heartbeat, status_name)
 from ..core.config import (FIELDS, SYSTEM, ConfigError, from_dict, param_help, param_type, ros_bounds, system_help,
                            system_values)
 from .auth import KEY_ENV, KEY_FILE, RunKey
@@ -90,6 +91,7 @@ class SerlNode(Node):
         self.ns = "/" + str(self.extra["namespace"]).strip("/")
         self.schemas = load_schemas()
         self.drops = DropCounter()
+        self._drops_seen, self._dropping_since = 0, None  # for the heartbeat's WARN (diag_level)
         self.state = "starting"
         self.exit_code = 0  # what the process exits with once the node stops (run_node)
         self.counters: dict[str, Any] = {}
@@ -319,16 +321,29 @@ class SerlNode(Node):
         """Extra key/values for the heartbeat; subclasses add theirs."""
         return {}
 
-    def diag_level(self) -> int:
-        """The heartbeat's level: ERROR for a failed node (subclasses add their own reasons)."""
-        return DiagnosticStatus.ERROR if self.state == "failed" else DiagnosticStatus.OK
+    WARN_AFTER_DROP = 10.0  # seconds a heartbeat stays WARN after the node last dropped a message
+
+    def diag_level(self) -> tuple[int, str]:
+        """The heartbeat's level and message, as ROS tools read them: ERROR for a failed node, WARN while it
+        drops messages (within WARN_AFTER_DROP seconds of the last drop, naming the latest topic and
+        reason), OK otherwise; the message starts with the node's state."""
+        if self.state == "failed":
+            return DiagnosticStatus.ERROR, self.state
+        total = self.drops.total
+        now = time.monotonic()
+        if total > self._drops_seen:
+            self._drops_seen, self._dropping_since = total, now
+        if self._dropping_since is not None and now - self._dropping_since < self.WARN_AFTER_DROP:
+            topic, reason = self.drops.last
+            return DiagnosticStatus.WARN, (f"{self.state}; dropping messages ({total} so far, the latest on {topic}: "
+                                           f"{reason})")
+        return DiagnosticStatus.OK, self.state
 
     def _heartbeat(self) -> None:
         st = DiagnosticStatus()
-        st.name = f"{self.ns}/{self.get_name()}"
-        st.hardware_id = f"{socket.gethostname()}:{os.getpid()}"
-        st.level = self.diag_level()
-        st.message = self.state
+        st.name = status_name(self.ns, self.get_name())
+        st.hardware_id = socket.gethostname()  # the machine: the same across the node's restarts (pid: a value)
+        st.level, st.message = self.diag_level()
         values = {"role": self.ROLE, "state": self.state, "pid": os.getpid(), "matched": int(self.matched()),
                   **self.counters, **self.health()}
         values.update(self.drops.as_dict())

@@ -20,6 +20,7 @@ import math
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import threading
 import time
@@ -30,6 +31,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_srvs.srv import Trigger
 
 from ..ament import find_executable
+from ..codec import status_name, status_node
 from ..core.config import to_params_yaml
 from ..core.metrics import METRIC_COLUMNS
 from ..rundir import CheckpointClock, RunDir, RunDirError, default_run_dir
@@ -256,7 +258,7 @@ class Coordinator(SerlNode):
     # ------------------------------------------------------------ supervision
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
-            name = st.name[len(self.ns) + 1:] if st.name.startswith(self.ns + "/") else ""
+            name = status_node(st.name, self.ns)
             if name and "/" not in name and name != self.get_name() and self.trusted(st):  # this run's nodes only
                 values = self.heartbeat_values(st)
                 if values is None:
@@ -289,8 +291,8 @@ class Coordinator(SerlNode):
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         for n, s in self.node_states().items():
-            st = DiagnosticStatus(name=f"{self.ns}/coordinator/supervision/{n}", hardware_id=self.ns,
-                                  level=DiagnosticStatus.OK if s == "ok" else DiagnosticStatus.ERROR,
+            st = DiagnosticStatus(name=status_name(self.ns, f"coordinator/supervision/{n}"), hardware_id=socket.gethostname(),
+                                  level=DiagnosticStatus.OK if s == "ok" else DiagnosticStatus.STALE,
                                   message=f"{n}: {s}" + ("" if s == "ok" else f" (no heartbeat for {self.timeout:.0f} s)"))
             st.values = [KeyValue(key="node", value=n), KeyValue(key="state", value=s)]
             self.key.sign_status(st)
@@ -404,8 +406,10 @@ class Coordinator(SerlNode):
         self._heartbeat()  # /diagnostics now, at ERROR
         return False
 
-    def diag_level(self) -> int:
-        return DiagnosticStatus.ERROR if self.checkpoint_error else super().diag_level()
+    def diag_level(self) -> tuple[int, str]:
+        if self.checkpoint_error:
+            return DiagnosticStatus.ERROR, f"{self.state}; {self.checkpoint_error}"
+        return super().diag_level()
 
     # ------------------------------------------------------------ a lost learner
     def learner_lost(self) -> bool:

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray
 
+from ..codec import status_node
 from ..core.learner import TrainReport
 from ..core.loop import Trainer, shapes_for
 from .base import SerlNode, wait_until
@@ -363,7 +364,7 @@ class EvolutionNode(SerlNode):
 
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
-            name = st.name[len(self.ns) + 1:] if st.name.startswith(self.ns + "/") else ""
+            name = status_node(st.name, self.ns)
             # a node's own heartbeat (not the coordinator's supervision entries), of this run (signed)
             if not name or "/" in name or not self.trusted(st):
                 continue
