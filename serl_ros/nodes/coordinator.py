@@ -314,8 +314,10 @@ class Coordinator(SerlNode):
 
     # ------------------------------------------------------------ services and signals
     def srv_pause(self, req, res):
+        was = self.paused.is_set()
         self.paused.set()
-        res.success, res.message = True, f"pausing after generation {self.generation + 1}"
+        res.success, res.message = True, (f"paused at generation {self.generation}" if was
+                                          else f"pausing after generation {self.generation + 1}")
         return res
 
     def srv_resume(self, req, res):
@@ -330,8 +332,9 @@ class Coordinator(SerlNode):
         return res
 
     def srv_stop(self, req, res):
+        when = f"now, at generation {self.generation}" if self.paused.is_set() else f"after generation {self.generation + 1}"
         self.stop_asked.set()
-        res.success, res.message = True, f"stopping after generation {self.generation + 1} with a checkpoint"
+        res.success, res.message = True, f"stopping {when} with a checkpoint"
         return res
 
     def on_signal(self, signum, frame) -> None:
