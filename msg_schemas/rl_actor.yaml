@@ -7,10 +7,12 @@ encoding: multiarray_json_header
 max_bytes: 67108864
 qos: {reliability: reliable, history: keep_last, depth: 1, durability: transient_local}
 publishers: [learner]
-subscribers: [evolution]
+subscribers: [evolution, any]
 description: >-
   The RL (TD3) actor's parameters, published after every training step ("actor parameters published on
   synchronization"): evolution uses the latest version for the RL agent's episodes and synchronization.
+  With record:=true the coordinator listens too, and puts the actor of each generation with a
+  synchronization into the run's bag (serl_ros/bag.py).
 fields:
   version:
     type: int

@@ -154,8 +154,16 @@ def main(argv: list[str] | None = None) -> int:
         clock.saved()
         return True
 
+    recorder = None
+    if cfg.record:
+        from .bag import TrainRecorder
+
+        recorder = TrainRecorder(run.path, trainer.generation + 1)
+
     def on_generation(st) -> None:
         run.append_metrics(st.row())
+        if recorder is not None:
+            recorder.generation(cfg, st, trainer)
         if clock.due(st.generation, trainer.done) or unsaved["error"]:
             save()
         if st.test_score == st.test_score or trainer.done:
@@ -183,6 +191,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        if recorder is not None:
+            recorder.close()
     if unsaved["error"] or (not trainer.done and unsaved["generation"] != trainer.generation):
         if not save():
             print(f"serl-train: failed: the last checkpoint could not be written ({unsaved['error']}); the newest one on "

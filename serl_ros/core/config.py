@@ -91,6 +91,8 @@ class Config:
     total_frames: int = _p(1_000_000, "budget T in environment steps (all population, OPM and RL episodes count)", _pos, "> 0")
     max_episode_steps: int = _p(0, "episode step limit; 0 keeps the environment's own", _nonneg, ">= 0")
     torch_threads: int = _p(0, "torch intra-op threads; 0 = all cores", _nonneg, ">= 0")
+    record: bool = _p(False, "record status, metrics, /diagnostics and the RL actor at each synchronization as a "
+                             "rosbag2 bag (MCAP) in <run_dir>/bags/ (serl_ros/bag.py)")
     # --- the variant's switches, for ablations ("" = the variant's own; see VARIANTS)
     operators: str = _p("", "override the variant's operators (population variants but pderl): ppo (the PPO "
                         "selector), coin (a fair coin per subpopulation and iteration), opm, go; empty = the variant's own",

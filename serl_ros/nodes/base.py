@@ -26,6 +26,7 @@ from rclpy.parameter import Parameter
 
 from ..codec import (CodecError, DropCounter, check_size, decode, decode_json, encode, encode_json, load_schemas,
                      read_heartbeat, status_name)
+from ..bag import RECORDED
 from ..core.config import (FIELDS, SYSTEM, ConfigError, from_dict, param_help, param_type, ros_bounds, system_help,
                            system_values)
 from .auth import KEY_ENV, KEY_FILE, RunKey
@@ -91,6 +92,7 @@ class SerlNode(Node):
         self.ns = "/" + str(self.extra["namespace"]).strip("/")
         self.schemas = load_schemas()
         self.drops = DropCounter()
+        self.recorder = None  # a RunBag (serl_ros/bag.py) where this node records what it sends (record:=true)
         self._drops_seen, self._dropping_since = 0, None  # for the heartbeat's WARN (diag_level)
         self.state = "starting"
         self.exit_code = 0  # what the process exits with once the node stops (run_node)
@@ -251,13 +253,18 @@ class SerlNode(Node):
             msg = encode(s, header_or_fields, segments) if s.is_multiarray else encode_json(s, header_or_fields)
             self.key.sign_msg(msg)
             pub.publish(msg)
+            if self.recorder is not None and name in RECORDED:
+                self.recorder.write(name, msg)
 
         send.endpoint = pub
         return send
 
-    def subscribe(self, name: str, callback: Callable, dims: dict[str, int] | None = None, group=None):
-        """Decode and check every message; a bad one is dropped with one log line and a counter."""
+    def subscribe(self, name: str, callback: Callable, dims: dict[str, int] | None = None, group=None,
+                  raw: bool = False):
+        """Decode and check every message; a bad one is dropped with one log line and a counter. With `raw`,
+        the callback also gets the message itself (checked and verified), after the decoded content."""
         s = self.schemas[name]
+        more = (lambda msg: (msg,)) if raw else (lambda msg: ())  # noqa: E731
 
         def on_msg(msg) -> None:
             try:
@@ -266,11 +273,11 @@ class SerlNode(Node):
                 if s.is_multiarray:
                     header, segments = decode(s, msg, dims)
                     if not self._lose(name, header, self.get_logger()):
-                        callback(header, segments)
+                        callback(header, segments, *more(msg))
                 else:
                     fields = decode_json(s, msg)
                     if not self._lose(name, fields, self.get_logger()):
-                        callback(fields)
+                        callback(fields, *more(msg))
             except CodecError as e:
                 self.drop(name, e)
             self.notify()

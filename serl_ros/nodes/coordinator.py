@@ -107,6 +107,14 @@ class Coordinator(SerlNode):
         # those of config.SYSTEM it uses: worker_timeout given to the coordinator reaches evolution)
         self.params_file.write_text(to_params_yaml(self.cfg, {**x, "namespace": self.ns, "run_dir": str(self.run.path),
                                                                "resume": ""}))
+        # the run's bag (record:=true): what this node sends and hears of status, metrics, /diagnostics and
+        # the RL actor at each synchronization (serl_ros/bag.py)
+        self.actors: dict[int, Any] = {}  # generation → the learner's rl_actor message of it, until its report
+        if self.cfg.record:
+            from ..bag import RunBag
+
+            self.recorder = RunBag(self.run.path, self.ns, self.generation + 1)
+            self.subscribe("rl_actor", self.on_actor, raw=True)
         # topics and services
         self.send_control = self.publisher("control")
         self.send_status = self.publisher("status")
@@ -256,7 +264,13 @@ class Coordinator(SerlNode):
             raise RuntimeError(f"no rollout worker left (each exited more than restart_limit times; their logs in {self.run.path})")
 
     # ------------------------------------------------------------ supervision
+    def on_actor(self, header: dict, segments: dict, msg) -> None:
+        self.actors[int(header["generation"])] = msg
+
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
+        if self.recorder is not None and any(status_node(st.name, self.ns) and not self.key.status_ok(st)
+                                             for st in msg.status):
+            self.recorder.write("diagnostics", msg)
         for st in msg.status:
             name = status_node(st.name, self.ns)
             if name and "/" not in name and name != self.get_name() and self.trusted(st):  # this run's nodes only
@@ -568,6 +582,9 @@ class Coordinator(SerlNode):
             else:  # nodes started elsewhere: let `stop` reach them before this process leaves
                 time.sleep(max(0.0, 0.5 - (time.monotonic() - sent)))
             self.executor_ref.shutdown()
+            if self.recorder is not None:
+                self.recorder.close()
+                self.get_logger().info(f"bag: {self.recorder.path} ({self.recorder.counts})")
         if self.state == "failed":  # a failed run exits 1, so a script can tell (the reason is logged above)
             raise SystemExit(1)
         if self.exit_code:
@@ -641,6 +658,11 @@ class Coordinator(SerlNode):
             metrics = {k: (math.nan if row.get(k) is None else row[k]) for k in METRIC_COLUMNS}
             self.run.append_metrics(metrics)
             self.send_metrics({"generation": g, "row": {k: row.get(k) for k in METRIC_COLUMNS}})
+            if self.recorder is not None:
+                actor = self.actors.get(g)
+                if row.get("synced") and actor is not None:
+                    self.recorder.write("rl_actor", actor)
+                self.actors = {k: v for k, v in self.actors.items() if k > g}
             done = bool(row["done"])
             if metrics["test_score"] == metrics["test_score"]:
                 self.test_score = metrics["test_score"]
