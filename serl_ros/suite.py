@@ -36,6 +36,7 @@ from pathlib import Path
 
 from .core.config import VARIANTS, ConfigError, load_config, parse_set
 
+START_WAIT = 5.0  # seconds `_start` waits for serl-train to make the run directory (then the poll loop takes over)
 STATE_FILE = "suite.json"  # in each run directory: what the suite asked for and whether it finished
 
 
@@ -126,6 +127,24 @@ class Running:
     started: float
     frames0: int
     log: object = field(repr=False)
+    log_path: str = ""
+    state_written: bool = False  # the run's suite.json (written once serl-train has made the directory)
+
+    def write_state(self, out: Path) -> None:
+        """suite.json as the run starts: what the suite asked for (under load serl-train may take longer to
+        make the directory than `_start` waits: then the poll loop writes it)."""
+        path = self.spec.path(out)
+        if self.state_written or not path.is_dir():
+            return
+        s = self.spec
+        state = {**run_state(path), **_asked(s), "status": "running", "log": self.log_path}  # (a resumed run keeps its seconds)
+        (path / STATE_FILE).write_text(json.dumps(state, indent=1))
+        self.state_written = True
+
+
+def _asked(s: Spec) -> dict:
+    return {"env": s.env, "variant": s.variant, "label": s.label, "seed": s.seed, "frames": s.frames,
+            "axis": list(s.axis) if s.axis else None}
 
 
 def execute(specs: list[Spec], out: Path, jobs: int, every: float = 30.0, config: str | None = None,
@@ -159,12 +178,13 @@ def execute(specs: list[Spec], out: Path, jobs: int, every: float = 30.0, config
                 base += running[-1].frames0
             for r in list(running):
                 rc = r.proc.poll()
+                r.write_state(out)
                 if rc is None:
                     continue
                 running.remove(r)
                 r.log.close()
                 path = r.spec.path(out)
-                state = run_state(path)
+                state = {**_asked(r.spec), "log": r.log_path, **run_state(path)}
                 if rc == 0:
                     state.update(status="done", seconds=state.get("seconds", 0.0) + time.monotonic() - r.started)
                     done_frames += r.spec.frames
@@ -220,15 +240,12 @@ def _start(s: Spec, out: Path, threads: int | None, config: str | None) -> Runni
     proc = subprocess.Popen([sys.executable, "-m", "serl_ros.train", *args, "--quiet"], stdout=log, stderr=subprocess.STDOUT,
                             env=env, start_new_session=True)
     # the state file is written once serl-train has made the directory
-    for _ in range(100):
-        if path.is_dir() or proc.poll() is not None:
-            break
+    deadline = time.monotonic() + START_WAIT
+    while time.monotonic() < deadline and not path.is_dir() and proc.poll() is None:
         time.sleep(0.05)
-    if path.is_dir():
-        (path / STATE_FILE).write_text(json.dumps({"env": s.env, "variant": s.variant, "label": s.label, "seed": s.seed,
-                                                   "frames": s.frames, "axis": list(s.axis) if s.axis else None,
-                                                   "status": "running", "log": str(log_path)}, indent=1))
-    return Running(s, proc, time.monotonic(), frames_done(path) if resume else 0, log)
+    r = Running(s, proc, time.monotonic(), frames_done(path) if resume else 0, log, str(log_path))
+    r.write_state(out)
+    return r
 
 
 def progress(running: list[Running], done_frames: int, base: int, total_frames: int, t0: float, out: Path, finished: int) -> str:

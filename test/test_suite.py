@@ -211,3 +211,19 @@ def test_memg_runs_give_a_table_xi(tmp_path, monkeypatch):
     assert float(rows[0]["cost_k_mean"]) == round(expected.cost_k, 3)
     assert float(rows[0]["emission_t_mean"]) == round(expected.emission, 3)
     assert "synthetic year" in (out / "report" / "memg.md").read_text()
+
+
+def test_a_slow_starting_run_still_gets_its_state(tmp_path, monkeypatch):
+    """On a loaded machine serl-train may make its directory later than the suite waits at the start: the
+    state (what was asked, and done) is written anyway, so the run counts as done and the report reads it."""
+    import serl_ros.suite as suite
+
+    monkeypatch.setattr(suite, "START_WAIT", 0.0)
+    out = tmp_path / "slow"
+    specs = plan(["Hopper-v5"], ["td3"], [0], 600, TINY_SETS, [])
+    assert execute(specs, out, jobs=1, say=lambda _: None) == 0
+    st = json.loads((specs[0].path(out) / STATE_FILE).read_text())
+    assert (st["env"], st["variant"], st["seed"], st["frames"], st["status"]) == ("Hopper-v5", "td3", 0, 600, "done")
+    lines: list[str] = []
+    assert execute(specs, out, jobs=1, say=lines.append) == 0
+    assert "1 already done, 0 to run" in lines[0]
