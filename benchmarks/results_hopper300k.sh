@@ -19,3 +19,11 @@ run() { python -m serl_ros.suite run "$out/$1" --envs Hopper-v5 --variants "$1" 
 for v in td3 serl_os_ef pderl erl_os; do
   if [[ $part == "$v" || $part == all ]]; then run "$v"; fi
 done
+if [[ $part == ablation || $part == all ]]; then
+  # the short ablation of docs/results.md: seed 0 at 60,000 frames, one component changed at a time (the
+  # paper's setting is k=0.2), and seed 1 of the paper's setting
+  abl=(python -m serl_ros.suite run "$out/ablation" --envs Hopper-v5 --variants serl_os_ef --frames 60000 "${paper[@]}"
+       --jobs "$jobs" --every 300)
+  "${abl[@]}" --seeds 0 --grid k=0.2,1.0,0.0 --grid experience_filter=off --grid sampling=uniform --grid operators=coin
+  "${abl[@]}" --seeds 1 --grid k=0.2
+fi
