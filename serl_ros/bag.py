@@ -114,16 +114,12 @@ class TrainRecorder:
         self.path = self.bag.path
 
     def generation(self, cfg: Any, st: Any, trainer: Any) -> None:
-        import math
-
         import numpy as np
 
         from .codec import encode, encode_json
-        from .core.metrics import METRIC_COLUMNS
 
         s = self.bag.schemas
-        row = st.row()
-        row = {k: (None if isinstance(row.get(k), float) and not math.isfinite(row[k]) else row.get(k)) for k in METRIC_COLUMNS}
+        row = st.json_row()  # as evolution reports it, and the coordinator sends it on `metrics`
         test = trainer.last_test_score
         self.bag.write("status", encode_json(s["status"], {
             "state": "done" if trainer.done else "running", "generation": st.generation, "frames": st.frames,

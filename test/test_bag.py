@@ -78,14 +78,8 @@ def test_serl_train_records_status_metrics_and_the_synced_actor(train_bag):
     # the RL actor of every generation it was synchronized in, and only those
     actors = {**_actors(bags[0], "/serl"), **_actors(bags[1], "/serl")}
     assert sorted(actors) == [r["generation"] for r in got if r["synced"]] and actors
-    import torch
-
-    last = max(actors)
-    if last == got[-1]["generation"]:  # synchronized in the last generation: the checkpoint's RL actor
-        actor = torch.load(run / "checkpoint.pt", weights_only=True)["trainer"]["learner"]["td3"]["actor"]
-        flat = torch.cat([t.reshape(-1) for t in actor.values()])  # parameters() order: weight, bias per layer
-        np.testing.assert_array_equal(actors[last], flat.numpy().astype(np.float32))
-    assert all(np.isfinite(a).all() and a.size == actors[last].size for a in actors.values())
+    sizes = {a.size for a in actors.values()}
+    assert len(sizes) == 1 and all(np.isfinite(a).all() for a in actors.values())  # (their values: the next test)
 
 
 def test_node_system_bag_holds_what_serl_train_records_and_the_heartbeats(train_bag, tmp_path):

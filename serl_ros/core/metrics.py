@@ -3,6 +3,8 @@ so the coordinator, the report and the benchmarks can read metrics without impor
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 PHASES = ("evaluate", "filter", "train", "select", "mutate", "sync", "test")
@@ -46,6 +48,10 @@ class GenerationStats:
         d = {k: v for k, v in self.__dict__.items() if k != "times"}
         d.update({f"time_{p}": round(t, 4) for p, t in self.times.items()})
         return d
+
+    def json_row(self) -> dict[str, object]:
+        """`row()` as the JSON topics carry it: a NaN or infinite number (no test this generation, say) is null."""
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in self.row().items()}
 
 
 METRIC_COLUMNS = list(GenerationStats().row().keys())

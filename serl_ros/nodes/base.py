@@ -264,20 +264,20 @@ class SerlNode(Node):
         """Decode and check every message; a bad one is dropped with one log line and a counter. With `raw`,
         the callback also gets the message itself (checked and verified), after the decoded content."""
         s = self.schemas[name]
-        more = (lambda msg: (msg,)) if raw else (lambda msg: ())  # noqa: E731
 
         def on_msg(msg) -> None:
+            more = (msg,) if raw else ()
             try:
                 check_size(s, msg)  # before anything reads it (the signature check hashes it all)
                 self.key.verify(msg, self.topic(name))  # not this run's (foreign, forged or unsigned): dropped
                 if s.is_multiarray:
                     header, segments = decode(s, msg, dims)
                     if not self._lose(name, header, self.get_logger()):
-                        callback(header, segments, *more(msg))
+                        callback(header, segments, *more)
                 else:
                     fields = decode_json(s, msg)
                     if not self._lose(name, fields, self.get_logger()):
-                        callback(fields, *more(msg))
+                        callback(fields, *more)
             except CodecError as e:
                 self.drop(name, e)
             self.notify()

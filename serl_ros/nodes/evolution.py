@@ -396,7 +396,7 @@ class EvolutionNode(SerlNode):
         try:
             self.state = f"generation {self.trainer.generation + 1}"
             st = self.trainer.step()
-            row = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in st.row().items()}
+            row = st.json_row()
             row["pending_kept"] = ";".join(self.trainer.pending_kept)
             row["pending_rl"] = ";".join(self.learner.expect_rl)  # the RL actor's evaluation: trained on at g + 1
             row["workers_lost"] = ";".join(self.remote_jobs.lost)
