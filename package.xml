@@ -22,10 +22,12 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-jsonschema</exec_depend>
 
   <!-- pip-only packages. The exact pins of every Python dependency live in requirements.txt and are
-       installed with pip (scripts/setup.sh does it): torch, gymnasium[mujoco], mujoco, gymnasium-robotics.
-       python3-pytorch-pip is the rosdep key for torch. gymnasium, mujoco and gymnasium-robotics have no
+       installed with pip (scripts/setup.sh does it): torch, gymnasium[mujoco], mujoco, gymnasium-robotics,
+       fastjsonschema (the compiled message checks of serl_ros/codec.py).
+       python3-pytorch-pip is the rosdep key for torch. gymnasium, mujoco, gymnasium-robotics and fastjsonschema have no
        rosdep key this package can rely on, so they are not listed here: after `rosdep install`, also run
        `pip install -r requirements.txt`. -->
   <exec_depend>python3-pytorch-pip</exec_depend>

@@ -12,21 +12,43 @@ description: >-
   Variant pderl: asks the learner for one child of PDERL's distillation crossover, made with its critic
   (Q-filtered behaviour cloning from the two parents on the states of the child's buffer, started from
   the worse parent); answered on go_results with the same request_id.
-fields:
-  request_id:
-    type: str
-    max_length: 128
-    min_length: 1
-    description: unique id of this request, echoed in the result
-  generation:
-    type: int
-    min: 0
-    units: generations
-    description: the generation asking
-  index:
-    type: int
-    min: 0
-    description: the population slot the child goes to
+message:
+  $schema: http://json-schema.org/draft-04/schema#
+  title: 'distil_requests: the JSON header in layout.dim[0].label'
+  type: object
+  additionalProperties: false
+  required: [schema, v, request_id, generation, index]
+  properties:
+    schema:
+      enum: [distil_requests]
+      description: the contract's name
+    v:
+      enum: [1]
+      description: the contract's version
+    run:
+      type: string
+      maxLength: 16
+      pattern: ^[0-9a-f]{16}$
+      description: the run id of the run signature (nodes/auth.py); absent when signing is off
+    mac:
+      type: string
+      maxLength: 32
+      pattern: ^[0-9a-f]{32}$
+      description: the run signature's MAC (nodes/auth.py); absent when signing is off
+    request_id:
+      type: string
+      minLength: 1
+      maxLength: 128
+      description: unique id of this request, echoed in the result
+    generation:
+      type: integer
+      minimum: 0
+      units: generations
+      description: the generation asking
+    index:
+      type: integer
+      minimum: 0
+      description: the population slot the child goes to
 segments:
   better:
     rows: 1

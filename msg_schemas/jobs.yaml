@@ -16,52 +16,72 @@ description: >-
   worker's topic when it first hears the worker on /diagnostics. The job also names its worker (`worker`):
   a worker drops one addressed to another. The job id makes a result unique, so a reassigned or late
   duplicate result can be ignored.
-fields:
-  job_id:
-    type: str
-    max_length: 128
-    min_length: 1
-    description: unique id of this job (a reassigned job gets a new id); echoed on rollouts and kept
-  generation:
-    type: int
-    min: 0
-    units: generations
-    description: the generation this job belongs to
-  kind:
-    type: str
-    enum: [evaluate, opm_basic, opm_opposite, rl, rl_eval, test]
-    description: >-
-      what the episodes are for: evaluate (population fitness), opm_basic / opm_opposite (the two
-      candidates of opposite-based proximal mutation), rl (the RL agent's exploration episodes), rl_eval
-      (the RL agent's fitness), test (the champion's test episodes)
-  index:
-    type: int
-    min: 0
-    description: the individual's index in the population (0 for the RL agent and tests)
-  episodes:
-    type: int
-    min: 1
-    units: episodes
-    description: how many episodes to run
-  noise:
-    type: float
-    min: 0.0
-    units: action units (standard deviation)
-    description: Gaussian exploration noise added to the actions (0 for evaluations)
-  worker:
-    type: str
-    max_length: 128
-    min_length: 1
-    description: node name of the rollout worker this job is addressed to
-  seed:
-    type: int
-    min: 0
-    description: the run's seed (episode seeds derive from it, never from the worker)
-  seed_generation:
-    type: int
-    min: 0
-    units: generations
-    description: the generation index used in the episode seeds (tests use their own counter)
+message:
+  $schema: http://json-schema.org/draft-04/schema#
+  title: 'jobs: the JSON header in layout.dim[0].label'
+  type: object
+  additionalProperties: false
+  required: [schema, v, job_id, generation, kind, index, episodes, noise, worker, seed, seed_generation]
+  properties:
+    schema:
+      enum: [jobs]
+      description: the contract's name
+    v:
+      enum: [2]
+      description: the contract's version
+    run:
+      type: string
+      maxLength: 16
+      pattern: ^[0-9a-f]{16}$
+      description: the run id of the run signature (nodes/auth.py); absent when signing is off
+    mac:
+      type: string
+      maxLength: 32
+      pattern: ^[0-9a-f]{32}$
+      description: the run signature's MAC (nodes/auth.py); absent when signing is off
+    job_id:
+      type: string
+      minLength: 1
+      maxLength: 128
+      description: unique id of this job (a reassigned job gets a new id); echoed on rollouts and kept
+    generation:
+      type: integer
+      minimum: 0
+      units: generations
+      description: the generation this job belongs to
+    kind:
+      enum: [evaluate, opm_basic, opm_opposite, rl, rl_eval, test]
+      description: 'what the episodes are for: evaluate (population fitness), opm_basic / opm_opposite (the two
+        candidates of opposite-based proximal mutation), rl (the RL agent''s exploration episodes), rl_eval (the
+        RL agent''s fitness), test (the champion''s test episodes)'
+    index:
+      type: integer
+      minimum: 0
+      description: the individual's index in the population (0 for the RL agent and tests)
+    episodes:
+      type: integer
+      minimum: 1
+      units: episodes
+      description: how many episodes to run
+    noise:
+      type: number
+      minimum: 0.0
+      units: action units (standard deviation)
+      description: Gaussian exploration noise added to the actions (0 for evaluations)
+    worker:
+      type: string
+      minLength: 1
+      maxLength: 128
+      description: node name of the rollout worker this job is addressed to
+    seed:
+      type: integer
+      minimum: 0
+      description: the run's seed (episode seeds derive from it, never from the worker)
+    seed_generation:
+      type: integer
+      minimum: 0
+      units: generations
+      description: the generation index used in the episode seeds (tests use their own counter)
 segments:
   params:
     rows: 1

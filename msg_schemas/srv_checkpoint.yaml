@@ -9,10 +9,16 @@ server: coordinator
 clients: [any]
 description: >-
   Write a checkpoint of every node at the next generation boundary (a checkpoint command on control, acknowledged on checkpoint_acks); the response tells whether it was requested.
-fields:
-  success:
-    type: bool
-    description: "response: true if the request was accepted"
-  message:
-    type: str
-    description: "response: why not, or what will happen"
+message:
+  $schema: http://json-schema.org/draft-04/schema#
+  title: 'srv_checkpoint: each Trigger response'
+  type: object
+  additionalProperties: false
+  required: [success, message]
+  properties:
+    success:
+      type: boolean
+      description: 'response: true if the request was accepted'
+    message:
+      type: string
+      description: 'response: why not, or what will happen'

@@ -9,10 +9,16 @@ server: coordinator
 clients: [any]
 description: >-
   Stop the run cleanly: finish or abandon the current generation, write the final checkpoint and metrics, shut the nodes down.
-fields:
-  success:
-    type: bool
-    description: "response: true if the request was accepted"
-  message:
-    type: str
-    description: "response: why not, or what will happen"
+message:
+  $schema: http://json-schema.org/draft-04/schema#
+  title: 'srv_stop: each Trigger response'
+  type: object
+  additionalProperties: false
+  required: [success, message]
+  properties:
+    success:
+      type: boolean
+      description: 'response: true if the request was accepted'
+    message:
+      type: string
+      description: 'response: why not, or what will happen'

@@ -12,12 +12,13 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Mapping
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 if str(REPO_ROOT) not in sys.path[:1]:
     sys.path.insert(0, str(REPO_ROOT))
 
-from serl_ros.codec import DEFAULT_NAMESPACE, FieldSpec, Schema, load_schemas  # noqa: E402
+from serl_ros.codec import DEFAULT_NAMESPACE, Schema, load_schemas  # noqa: E402
 
 SCHEMA_DIR = REPO_ROOT / "msg_schemas"
 OUTPUT = REPO_ROOT / "docs" / "topics.md"
@@ -40,18 +41,76 @@ def _qos(schema: Schema) -> str:
     return f"{q.reliability.upper()}, {history}, {q.durability.upper()}"
 
 
-def _field_rows(fields, prefix: str = "") -> list[list[object]]:
+def _types(spec) -> list[str]:
+    t = spec.get("type", [])
+    return list(t) if isinstance(t, (list, tuple)) else [t]
+
+
+def _type_text(spec) -> str:
+    """A JSON Schema's type in a few words: ``integer``, ``array of number``, ``object of string``."""
+    types = [t for t in _types(spec) if t != "null"]
+    if not types and "enum" in spec:
+        values = [v for v in spec["enum"] if v is not None]
+        types = sorted({"string" if isinstance(v, str) else "integer" if isinstance(v, int) else "number"
+                        for v in values})  # fmt: skip
+    text = " or ".join(types)
+    if "array" in types and "items" in spec:
+        text = f"array of {_type_text(spec['items'])}"
+    elif "object" in types and isinstance(spec.get("additionalProperties"), Mapping):
+        text = f"object of {_type_text(spec['additionalProperties'])}"
+    return text
+
+
+def _bounds(spec) -> list[str]:
+    parts = []
+    if "enum" in spec:
+        parts.append("one of " + ", ".join(str(v) for v in spec["enum"] if v is not None))
+    lo, hi = spec.get("minimum"), spec.get("maximum")
+    if lo is not None and hi is not None:
+        parts.append(f"{lo} .. {hi}")
+    elif lo is not None:
+        parts.append(f">= {lo}")
+    elif hi is not None:
+        parts.append(f"<= {hi}")
+    if spec.get("minLength") is not None:
+        parts.append("non-empty" if spec["minLength"] == 1 else f"at least {spec['minLength']} characters")
+    if spec.get("maxLength") is not None:
+        parts.append(f"<= {spec['maxLength']} characters")
+    if spec.get("pattern") is not None:
+        parts.append(f"matches `{spec['pattern']}`")
+    return parts
+
+
+def _constraint_text(spec, required: bool = True) -> str:
+    """The constraints in words, e.g. ``>= 0``, ``one of a, b``, ``or null`` (the docs' column)."""
+    text = ", ".join(_bounds(spec))
+    inner = spec.get("items") if "array" in _types(spec) else spec.get("additionalProperties")
+    if isinstance(inner, Mapping) and "properties" not in inner and _bounds(inner) and not inner.get("description"):
+        each = "each item " if "array" in _types(spec) else "each value "
+        text = ", ".join(filter(None, [text, each + ", ".join(_bounds(inner))]))
+    counts = []
+    if spec.get("minItems") is not None:
+        counts.append(f">= {spec['minItems']} items")
+    if spec.get("maxItems") is not None:
+        counts.append(f"<= {spec['maxItems']} items")
+    if spec.get("maxProperties") is not None:
+        counts.append(f"<= {spec['maxProperties']} keys")
+    if "null" in _types(spec) or None in spec.get("enum", ()):
+        counts.append("or null")
+    return "; ".join(filter(None, [text, ", ".join(counts), "" if required else "optional"]))
+
+
+def _field_rows(fields, required, prefix: str = "") -> list[list[object]]:
     rows: list[list[object]] = []
-    spec: FieldSpec
     for name, spec in fields.items():
-        flags = ["optional"] if spec.optional else []
-        constraints = "; ".join(filter(None, [spec.constraint_text(), *flags]))
-        rows.append([f"`{prefix}{name}`", spec.type, constraints, spec.units or "", spec.description])
-        if spec.items is not None:
-            rows += _field_rows(spec.items, f"{prefix}{name}[].")
-        if spec.values is not None:
-            v = spec.values
-            rows.append([f"`{prefix}{name}.<key>`", v.type, v.constraint_text(), v.units or "", v.description])
+        rows.append([f"`{prefix}{name}`", _type_text(spec), _constraint_text(spec, name in required),
+                     spec.get("units", ""), spec.get("description", "")])  # fmt: skip
+        items, values = spec.get("items"), spec.get("additionalProperties")
+        if isinstance(items, Mapping) and "properties" in items:
+            rows += _field_rows(items["properties"], set(items.get("required", ())), f"{prefix}{name}[].")
+        if isinstance(values, Mapping) and values.get("description"):
+            rows.append([f"`{prefix}{name}.<key>`", _type_text(values), _constraint_text(values), values.get("units", ""),
+                         values["description"]])
     return rows
 
 
@@ -73,7 +132,7 @@ def render(schemas: dict[str, Schema]) -> str:
         f"Names are resolved under the run's namespace (default `{DEFAULT_NAMESPACE}`: `rollouts` is "
         f"`{DEFAULT_NAMESPACE}/rollouts`) unless they start with `/`; a name starting with `~/` is private to "
         f"each node that subscribes (`~/jobs` of `rollout_worker_1` is `{DEFAULT_NAMESPACE}/rollout_worker_1/jobs`). "
-        "The schema format and the wire encodings "
+        "The schema format (JSON Schema for what a message's JSON holds) and the wire encodings "
         "(`multiarray_json_header`, `json_string`, `native`) are described in `msg_schemas/README.md`; "
         "`serl_ros/codec.py` encodes and checks every message against its schema.",
         "",
@@ -114,7 +173,11 @@ def render(schemas: dict[str, Schema]) -> str:
                 "json_string": "Fields (the JSON object in `data`)",
             }.get(s.encoding, "Content of the ROS type (documentation only; not encoded by the codec)")
             out += ["", f"{title}:", ""]
-            out += _table(["field", "type", "constraints", "units", "description"], _field_rows(s.fields))
+            out += _table(["field", "type", "constraints", "units", "description"], _field_rows(s.fields, s.required))
+            if s.encoding != "native":
+                out += ["", f"Beside them the envelope: `schema` = `\"{s.name}\"`, `v` = {s.version}, and `run`, `mac` "
+                            "when the run is signed (nodes/auth.py). The JSON Schema of the whole object is `message` in "
+                            f"`msg_schemas/{s.name}.yaml`."]
         if s.segments:
             out += ["", "Segments (`layout.dim[1:]`, in this order; float32, row-major):", ""]
             out += _table(["segment", "rows", "columns", "units", "description"],
@@ -124,8 +187,8 @@ def render(schemas: dict[str, Schema]) -> str:
             out += ["", "Heartbeat key/values (each node's own DiagnosticStatus; read through `codec.read_heartbeat`: "
                         "an undeclared key or a value not of its type drops the heartbeat):", ""]
             out += _table(["key", "type", "constraints", "units", "sent by", "acted on by", "description"],
-                          [[f"`{k.name}`", k.spec.type, k.spec.constraint_text(), k.spec.units or "",
-                            _names(k.sent_by), _names(k.read_by) or "(people, tools)", k.spec.description]
+                          [[f"`{k.name}`", _type_text(k.spec), _constraint_text(k.spec), k.spec.get("units", ""),
+                            _names(k.sent_by), _names(k.read_by) or "(people, tools)", k.spec.get("description", "")]
                            for k in s.heartbeat.values()])  # fmt: skip
         checks = [f"- equal lengths: {_names(group)}" for group in s.same_length]
         checks += [f"- rows `{symbol}` = sum of `{field}`" for symbol, field in s.rows_sum.items()]

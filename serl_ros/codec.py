@@ -19,6 +19,12 @@ Wire formats (``encoding`` in the schema):
     The ROS type used as it is (``/diagnostics``, the Trigger services); the schema documents it, the
     codec does not encode it.
 
+What a message's JSON holds (the header, the string, the envelope) is a JSON Schema (draft-04) in its
+contract file (`message:`), checked by a JSON Schema library: the `jsonschema` library checks every contract
+file when it is loaded, fastjsonschema's compilation of the same schema checks every message. This module
+keeps only what no library does: the Float32MultiArray segment layout (rows, columns, their symbols and sums),
+equal list lengths, non-finite numbers, the reason codes.
+
 A message that fails its schema raises :class:`CodecError` whose ``reason`` says why; a subscriber drops
 it, logs the line :meth:`DropCounter.record` returns and reports the counters in its diagnostics. Nothing
 here unpickles or evaluates anything: JSON goes through ``json.loads`` only, data through
@@ -40,7 +46,7 @@ from dataclasses import field as dc_field
 from functools import lru_cache
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import yaml
@@ -50,13 +56,12 @@ from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
 __all__ = [
     "DEFAULT_NAMESPACE",
     "REASONS",
-    "FIELD_TYPES",
     "ENCODINGS",
     "COLUMN_SYMBOLS",
     "CodecError",
     "SchemaError",
     "QoSSpec",
-    "FieldSpec",
+    "MESSAGE_DRAFT",
     "SegmentSpec",
     "Schema",
     "default_schema_dir",
@@ -94,12 +99,9 @@ REASONS = (
     "bad_mac",  # a run signature that does not match the message: forged or altered
     "oversized",  # larger than its schema allows (checked before the message is decoded)
 )
-FIELD_TYPES = ("str", "int", "float", "bool", "list[str]", "list[float]", "list[int]", "list[bool]",
-               "list[dict]", "dict")  # fmt: skip
 ENCODINGS = ("multiarray_json_header", "json_string", "native")
 #: Symbolic segment widths a decoder can check with ``dims``.
 COLUMN_SYMBOLS = ("obs_dim", "act_dim", "n_params")
-KINDS = ("topic", "service")
 RESERVED_KEYS = ("schema", "v", "run", "mac")  # the envelope: schema and version here, the run signature (nodes/auth.py)
 
 _MULTIARRAY_TYPE = "std_msgs/msg/Float32MultiArray"
@@ -107,7 +109,6 @@ _STRING_TYPE = "std_msgs/msg/String"
 _DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 _HB_KEY = re.compile(r"^[a-z_]+( (<[a-z_]+>|[a-z_]+))*$")
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-_REL_NAME = re.compile(r"^[a-z][a-z0-9_]*(/[a-z][a-z0-9_]*)*$")
 _ROS_TYPE = re.compile(r"^([a-z][a-z0-9_]*)/(msg|srv)/([A-Z][A-Za-z0-9]*)$")
 _NAMESPACE = re.compile(r"^/?([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?/?$")
 
@@ -144,6 +145,12 @@ class SchemaError(ValueError):
 
 # ---------------------------------------------------------------------------------------------- schemas
 
+#: The JSON Schema draft of every message schema (`message:`, `heartbeat:`): draft-04, whose `integer` is a
+#: JSON number written without a fraction (1.0 is not an integer, as an index or a count must not be).
+MESSAGE_DRAFT = "http://json-schema.org/draft-04/schema#"
+#: The JSON Schema (draft-07) of a contract file itself, next to the contracts.
+CONTRACT_SCHEMA = "contract.schema.json"
+
 
 @dataclass(frozen=True)
 class QoSSpec:
@@ -151,59 +158,6 @@ class QoSSpec:
     history: str  # keep_all | keep_last
     depth: int | None  # None with keep_all
     durability: str  # volatile | transient_local
-
-
-@dataclass(frozen=True, eq=False)
-class FieldSpec:
-    """One header / JSON field. ``min``/``max``/``enum``/``min_length`` apply to list elements for lists."""
-
-    name: str
-    type: str
-    description: str
-    units: str | None = None
-    optional: bool = False
-    nullable: bool = False
-    min: float | None = None
-    max: float | None = None
-    enum: tuple | None = None
-    min_length: int | None = None
-    max_length: int | None = None  # str (and list[str] items): the longest string accepted
-    min_items: int | None = None
-    max_items: int | None = None  # lists: items; dict: keys
-    items: Mapping[str, "FieldSpec"] | None = None  # list[dict]: the fields of each element
-    values: "FieldSpec | None" = None  # dict: the spec of every value (keys are free)
-
-    @property
-    def element_type(self) -> str | None:
-        """``float`` for ``list[float]``, None for scalars and ``dict``."""
-        return self.type[5:-1] if self.type.startswith("list[") else None
-
-    def constraint_text(self) -> str:
-        """The constraints in words, e.g. ``>= 0``, ``one of a, b``, ``or null`` (for the docs)."""
-        parts = []
-        if self.enum is not None:
-            parts.append("one of " + ", ".join(v if isinstance(v, str) else json.dumps(v) for v in self.enum))
-        if self.min is not None and self.max is not None:
-            parts.append(f"{self.min} .. {self.max}")
-        elif self.min is not None:
-            parts.append(f">= {self.min}")
-        elif self.max is not None:
-            parts.append(f"<= {self.max}")
-        if self.min_length is not None:
-            parts.append("non-empty" if self.min_length == 1 else f"at least {self.min_length} characters")
-        if self.max_length is not None:
-            parts.append(f"<= {self.max_length} characters")
-        text = ", ".join(parts)
-        if text and self.element_type is not None:
-            text = f"each item {text}"
-        counts = []
-        if self.min_items is not None:
-            counts.append(f">= {self.min_items} items")
-        if self.max_items is not None:
-            counts.append(f"<= {self.max_items} {'keys' if self.type == 'dict' else 'items'}")
-        if self.nullable:
-            counts.append("or null")
-        return "; ".join(filter(None, [text, ", ".join(counts)]))
 
 
 @dataclass(frozen=True, eq=False)
@@ -218,19 +172,29 @@ class SegmentSpec:
 
 @dataclass(frozen=True, eq=False)
 class HeartbeatKey:
-    """One key of a heartbeat's key/values (msg_schemas/diagnostics.yaml, `heartbeat:`): its value's spec,
-    the roles that send it and the nodes that act on it. A `<word>` in the name matches one word of the key."""
+    """One key of a heartbeat's key/values (msg_schemas/diagnostics.yaml, `heartbeat:`): its value's JSON Schema,
+    the roles that send it and the nodes that act on it. A `<word>` in the name (a pattern property's `title`)
+    matches one word of the key."""
 
     name: str
-    spec: FieldSpec
+    spec: Mapping[str, Any]
     sent_by: tuple[str, ...]
     read_by: tuple[str, ...]
     pattern: "re.Pattern[str]"
 
 
+def _freeze(value: Any) -> Any:
+    """A read-only copy of a JSON Schema (mappings as MappingProxyType, lists as tuples)."""
+    if isinstance(value, dict):
+        return MappingProxyType({k: _freeze(v) for k, v in value.items()})
+    if isinstance(value, list):
+        return tuple(_freeze(v) for v in value)
+    return value
+
+
 @dataclass(frozen=True, eq=False)
 class Schema:
-    """One topic or service contract, parsed and checked from ``msg_schemas/<name>.yaml``."""
+    """One topic or service contract, read and checked from ``msg_schemas/<name>.yaml``."""
 
     name: str
     kind: str  # topic | service
@@ -245,13 +209,26 @@ class Schema:
     server: str | None
     clients: tuple[str, ...]
     description: str
-    fields: Mapping[str, FieldSpec]
+    message: Mapping[str, Any]  # the JSON Schema (draft-04) of a message's JSON: header, string or native entry
     segments: Mapping[str, SegmentSpec]
     same_length: tuple[tuple[str, ...], ...] = ()  # groups of list fields of equal length
-    rows_sum: Mapping[str, str] = dc_field(default_factory=lambda: MappingProxyType({}))  # symbol -> list[int] field
+    rows_sum: Mapping[str, str] = dc_field(default_factory=lambda: MappingProxyType({}))  # symbol -> integer-list field
     path: str = ""
     max_bytes: int | None = None  # the largest message accepted (JSON text, or label + 4 bytes per float)
     heartbeat: Mapping[str, HeartbeatKey] = dc_field(default_factory=lambda: MappingProxyType({}))  # /diagnostics only
+    heartbeat_schema: Mapping[str, Any] | None = None  # the JSON Schema of a heartbeat's key/values
+    validate: Callable[[Any], Any] | None = dc_field(default=None, repr=False)  # `message`, compiled (encoded schemas)
+    validate_heartbeat: Callable[[Any], Any] | None = dc_field(default=None, repr=False)
+
+    @property
+    def fields(self) -> Mapping[str, Mapping[str, Any]]:
+        """The message's properties (its JSON Schema), without the envelope (schema, v, run, mac)."""
+        props = self.message.get("properties", {})
+        return MappingProxyType({k: v for k, v in props.items() if k not in RESERVED_KEYS})
+
+    @property
+    def required(self) -> frozenset[str]:
+        return frozenset(self.message.get("required", ()))
 
     @property
     def relative_name(self) -> str:
@@ -329,347 +306,239 @@ def resolve_name(name: str, namespace: str = DEFAULT_NAMESPACE) -> str:
     return f"{ns.rstrip('/')}/{name}"
 
 
-# ------------------------------------------------------------------------------------ schema file parser
+# ----------------------------------------------------------------------------------- reading a contract
+#
+# A contract file is checked by the `jsonschema` library twice: the file against contract.schema.json (its
+# keys, their types, what each kind and encoding needs), its `message` (and `heartbeat`) against the
+# draft-04 meta-schema. What no schema can say (rules across keys: the name is the file's, the envelope
+# matches the version, every string and list of an encoded message declares its largest, the constraints
+# name real fields) is checked by _check_contract. The messages themselves are checked at run time by
+# fastjsonschema's compilation of the same `message` schema: the same verdicts as jsonschema (a test checks
+# every rejection with both), at the speed of the hand-written checks it replaces (benchmarks/bench_codec.py).
 
-_TOP_KEYS_COMMON = {"name", "kind", "type", "version", "encoding", "qos", "description", "fields"}
-_TOP_KEYS_TOPIC = _TOP_KEYS_COMMON | {"topic", "publishers", "subscribers", "segments", "constraints", "max_bytes",
-                                      "heartbeat"}
-_TOP_KEYS_SERVICE = _TOP_KEYS_COMMON | {"service", "server", "clients"}
-_FIELD_KEYS = {"type", "description", "units", "optional", "nullable", "min", "max", "enum", "min_length",
-               "max_length", "min_items", "max_items", "items", "values"}  # fmt: skip
-_SEGMENT_KEYS = {"rows", "columns", "units", "description", "max_rows"}
-_QOS_KEYS = {"reliability", "history", "depth", "durability"}
+
+def _key_of(path) -> str:
+    return ".".join(str(p) for p in path)
 
 
-class _Parser:
-    def __init__(self, path: Path):
-        self.path = path
-        self.limits = True  # encoded schemas declare their sizes; native ones only document a ROS type
+def _schema_error(path: Path, err: Any, prefix: tuple = ()) -> SchemaError:
+    """A jsonschema ValidationError on a contract file as SchemaError(file, key path, problem)."""
+    where = list(prefix) + list(err.absolute_path)
+    inst = err.instance
+    if err.validator == "required" and isinstance(inst, dict):
+        missing = next((k for k in err.validator_value if k not in inst), None)
+        if missing is not None:
+            return SchemaError(path, _key_of(where + [missing]), "required key is missing")
+    if err.validator == "additionalProperties" and isinstance(inst, dict) and err.validator_value is False:
+        allowed = set(err.schema.get("properties", {}))
+        extra = sorted(k for k in inst if k not in allowed and not any(
+            re.search(p, k) for p in err.schema.get("patternProperties", {})))  # fmt: skip
+        if extra:
+            return SchemaError(path, _key_of(where + [extra[0]]),
+                               f"unknown key (allowed: {', '.join(sorted(allowed))})")  # fmt: skip
+    if err.validator == "not" and err.validator_value == {}:  # contract.schema.json's "absent"
+        return SchemaError(path, _key_of(where), "this kind of contract (its kind, its encoding or its rows) does "
+                           "not take this key")  # fmt: skip
+    return SchemaError(path, _key_of(where), err.message)
 
-    def fail(self, key: str, problem: str) -> SchemaError:
-        return SchemaError(self.path, key, problem)
 
-    def mapping(self, value: Any, key: str) -> dict:
-        if not isinstance(value, dict):
-            raise self.fail(key, f"expected a mapping, got {type(value).__name__}")
-        return value
+@lru_cache(maxsize=None)
+def _contract_validator(directory: str):
+    import jsonschema
 
-    def keys(self, d: dict, key: str, allowed: set[str], required: set[str]) -> None:
-        for k in d:
-            if not isinstance(k, str):
-                raise self.fail(key or "(top level)", f"keys must be strings, got {k!r}")
-        unknown = sorted(set(d) - allowed)
-        if unknown:
-            raise self.fail(f"{key}.{unknown[0]}" if key else unknown[0],
-                            f"unknown key (allowed: {', '.join(sorted(allowed))})")  # fmt: skip
-        missing = sorted(required - set(d))
-        if missing:
-            raise self.fail(f"{key}.{missing[0]}" if key else missing[0], "required key is missing")
+    file = Path(directory) / CONTRACT_SCHEMA
+    if not file.is_file():  # a folder of contracts of its own: the package's contract schema
+        file = Path(__file__).resolve().parent.parent / "msg_schemas" / CONTRACT_SCHEMA
+        if not file.is_file():
+            file = default_schema_dir() / CONTRACT_SCHEMA
+    try:
+        contract = json.loads(file.read_text(encoding="utf-8"))
+        jsonschema.Draft7Validator.check_schema(contract)
+    except (OSError, ValueError, jsonschema.SchemaError) as exc:
+        raise SchemaError(file, "", f"cannot be used as the contract schema: {exc}") from None
+    return jsonschema.Draft7Validator(contract)
 
-    def string(self, value: Any, key: str, allow_empty: bool = False) -> str:
-        if not isinstance(value, str) or (not allow_empty and not value.strip()):
-            raise self.fail(key, f"expected a non-empty string, got {value!r}")
-        return value.strip()
 
-    def names(self, value: Any, key: str) -> tuple[str, ...]:
-        if not isinstance(value, list) or not value:
-            raise self.fail(key, f"expected a non-empty list of node names, got {value!r}")
-        return tuple(self.string(v, f"{key}[{i}]") for i, v in enumerate(value))
+def _check_json_schema(path: Path, schema: Any, key: str) -> None:
+    """``schema`` is a draft-04 JSON Schema (the `jsonschema` library's meta-schema check)."""
+    import jsonschema
 
-    def integer(self, value: Any, key: str, minimum: int | None = None) -> int:
-        if isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum):
-            bound = f" >= {minimum}" if minimum is not None else ""
-            raise self.fail(key, f"expected an integer{bound}, got {value!r}")
-        return value
+    if schema.get("$schema") != MESSAGE_DRAFT:
+        raise SchemaError(path, f"{key}.$schema", f"expected {MESSAGE_DRAFT!r} (draft-04: strict integers)")
+    try:
+        jsonschema.Draft4Validator.check_schema(schema)
+    except jsonschema.SchemaError as exc:
+        raise _schema_error(path, exc, (key,)) from None
 
-    def boolean(self, value: Any, key: str) -> bool:
-        if not isinstance(value, bool):
-            raise self.fail(key, f"expected true or false, got {value!r}")
-        return value
 
-    def qos(self, value: Any, key: str = "qos") -> QoSSpec:
-        d = self.mapping(value, key)
-        self.keys(d, key, _QOS_KEYS, _QOS_KEYS)
-        choices = {"reliability": ("reliable", "best_effort"), "history": ("keep_all", "keep_last"),
-                   "durability": ("volatile", "transient_local")}  # fmt: skip
-        for k, allowed in choices.items():
-            if d[k] not in allowed:
-                raise self.fail(f"{key}.{k}", f"{d[k]!r} is not one of {', '.join(allowed)}")
-        depth = d["depth"]
-        if d["history"] == "keep_last":
-            depth = self.integer(depth, f"{key}.depth", 1)
-        elif depth is not None:
-            raise self.fail(f"{key}.depth", "must be null with history keep_all (it keeps everything)")
-        return QoSSpec(d["reliability"], d["history"], depth, d["durability"])
+def _walk(node: Any, key: str):
+    """(key path, subschema) of every schema in ``node``: properties, items, additional/pattern properties."""
+    if not isinstance(node, dict):
+        return
+    yield key, node
+    for name, sub in node.get("properties", {}).items():
+        yield from _walk(sub, f"{key}.properties.{name}")
+    for name, sub in node.get("patternProperties", {}).items():
+        yield from _walk(sub, f"{key}.patternProperties.{name}")
+    if isinstance(node.get("additionalProperties"), dict):
+        yield from _walk(node["additionalProperties"], f"{key}.additionalProperties")
+    if isinstance(node.get("items"), dict):
+        yield from _walk(node["items"], f"{key}.items")
 
-    def field(self, name: Any, value: Any, key: str) -> FieldSpec:
-        if not isinstance(name, str) or not _IDENT.match(name):
-            raise self.fail(key, f"field name {name!r} is not an identifier")
-        if name in RESERVED_KEYS:
-            raise self.fail(key, f"field name {name!r} is reserved for the header's schema name and version")
-        d = self.mapping(value, key)
-        self.keys(d, key, _FIELD_KEYS, {"type", "description"})
-        ftype = d["type"]
-        if ftype not in FIELD_TYPES:
-            raise self.fail(f"{key}.type", f"{ftype!r} is not one of {', '.join(FIELD_TYPES)}")
-        elem = ftype[5:-1] if ftype.startswith("list[") else ftype
-        numeric = elem in ("int", "float")
 
-        def number(k: str) -> float | int | None:
-            v = d.get(k)
-            if v is None:
-                return None
-            if not numeric:
-                raise self.fail(f"{key}.{k}", f"only int and float fields (or lists of them) take {k}")
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise self.fail(f"{key}.{k}", f"expected a finite number, got {v!r}")
-            if elem == "int" and not isinstance(v, int):
-                raise self.fail(f"{key}.{k}", f"an int field needs an integer bound, got {v!r}")
-            return v
+def _types(node: dict) -> set[str]:
+    t = node.get("type")
+    return set(t) if isinstance(t, list) else {t} if t else set()
 
-        lo, hi = number("min"), number("max")
-        if lo is not None and hi is not None and lo > hi:
-            raise self.fail(f"{key}.min", f"min {lo} is above max {hi}")
-        enum = d.get("enum")
-        if enum is not None:
-            if elem not in ("str", "int", "float") or not isinstance(enum, list) or not enum:
-                raise self.fail(f"{key}.enum", "expected a non-empty list, on a str, int or float field")
-            for i, v in enumerate(enum):
-                ok = (isinstance(v, str) if elem == "str" else
-                      not isinstance(v, bool) and isinstance(v, int if elem == "int" else (int, float)))  # fmt: skip
-                if not ok:
-                    raise self.fail(f"{key}.enum[{i}]", f"{v!r} is not a {elem}")
-            enum = tuple(enum)
-        min_length, max_length = d.get("min_length"), d.get("max_length")
-        for k, v in (("min_length", min_length), ("max_length", max_length)):
-            if v is not None:
-                if elem != "str":
-                    raise self.fail(f"{key}.{k}", f"only str fields (or list[str]) take {k}")
-                self.integer(v, f"{key}.{k}", 0)
-        if self.limits and elem == "str" and max_length is None and d.get("enum") is None:
-            raise self.fail(f"{key}.max_length", "required key is missing: every string declares its longest (or an enum)")
-        min_items, max_items = d.get("min_items"), d.get("max_items")
-        for k, v in (("min_items", min_items), ("max_items", max_items)):
-            if v is not None:
-                if not ftype.startswith("list[") and not (k == "max_items" and ftype == "dict"):
-                    raise self.fail(f"{key}.{k}", "only list fields take " + k + (" (and dict fields max_items)" if k == "max_items" else ""))
-                self.integer(v, f"{key}.{k}", 0)
-        if self.limits and (ftype.startswith("list[") or ftype == "dict") and max_items is None:
-            raise self.fail(f"{key}.max_items", f"required key is missing: every {ftype} declares its most "
-                                                f"{'keys' if ftype == 'dict' else 'items'}")
-        if min_items is not None and max_items is not None and min_items > max_items:
-            raise self.fail(f"{key}.min_items", f"min_items {min_items} is above max_items {max_items}")
-        items = None
-        if "items" in d:
-            if ftype != "list[dict]":
-                raise self.fail(f"{key}.items", "only list[dict] fields take items (the fields of each element)")
-            items = self.fields(d["items"], f"{key}.items")
-        values = None
-        if "values" in d:
-            if ftype != "dict":
-                raise self.fail(f"{key}.values", "only dict fields take values (the spec of every value)")
-            values = self.field("value", d["values"], f"{key}.values")
-        return FieldSpec(
-            name=name,
-            type=ftype,
-            description=self.string(d["description"], f"{key}.description"),
-            units=self.string(d["units"], f"{key}.units") if d.get("units") is not None else None,
-            optional=self.boolean(d.get("optional", False), f"{key}.optional"),
-            nullable=self.boolean(d.get("nullable", False), f"{key}.nullable"),
-            min=lo,
-            max=hi,
-            enum=enum,
-            min_length=min_length,
-            max_length=max_length,
-            min_items=min_items,
-            max_items=max_items,
-            items=items,
-            values=values,
-        )
 
-    def fields(self, value: Any, key: str) -> Mapping[str, FieldSpec]:
-        if value is None:
-            value = {}
-        d = self.mapping(value, key)
-        return MappingProxyType({name: self.field(name, spec, f"{key}.{name}") for name, spec in d.items()})
+def _check_contract(path: Path, d: dict) -> None:
+    """The rules of a contract that span keys (after the jsonschema checks)."""
+    name, msg = d["name"], d["message"]
+    if name != path.stem:
+        raise SchemaError(path, "name", f"{name!r} must equal the file name's stem {path.stem!r}")
+    _check_json_schema(path, msg, "message")
+    props = msg.get("properties", {})
+    if msg.get("type") != "object" or not isinstance(props, dict):
+        raise SchemaError(path, "message.type", "a message is a JSON object: type object with properties")
+    for field, spec in props.items():
+        if field not in RESERVED_KEYS and not (isinstance(spec, dict) and spec.get("description")):
+            raise SchemaError(path, f"message.properties.{field}.description", "required key is missing: "
+                              "say what the field means")  # fmt: skip
+    encoded = d["encoding"] != "native"
+    if encoded:
+        if msg.get("additionalProperties") is not False:
+            raise SchemaError(path, "message.additionalProperties", "must be false: a receiver drops unknown fields")
+        for key, want in (("schema", name), ("v", d["version"])):
+            if props.get(key, {}).get("enum") != [want] or key not in msg.get("required", []):
+                raise SchemaError(path, f"message.properties.{key}", f"the envelope: a required {key!r} with "
+                                  f"enum [{want!r}] (the contract's {'name' if key == 'schema' else 'version'})")
+        for key in ("run", "mac"):
+            if key not in props or key in msg.get("required", []):
+                raise SchemaError(path, f"message.properties.{key}", "the run signature: an optional string "
+                                  "property (nodes/auth.py)")  # fmt: skip
+        for key, node in _walk(msg, "message"):
+            types = _types(node)
+            if "string" in types and "maxLength" not in node:
+                raise SchemaError(path, f"{key}.maxLength", "required key is missing: every string declares its "
+                                  "longest (or is an enum)")  # fmt: skip
+            if "array" in types and "maxItems" not in node:
+                raise SchemaError(path, f"{key}.maxItems", "required key is missing: every array declares its most items")
+            if "object" in types and key != "message" and "maxProperties" not in node and \
+                    node.get("additionalProperties", True) is not False:  # fmt: skip
+                raise SchemaError(path, f"{key}.maxProperties", "required key is missing: an open object declares "
+                                  "its most keys")  # fmt: skip
+    elif "heartbeat" in d and d["type"] != _DIAGNOSTICS_TYPE:
+        raise SchemaError(path, "heartbeat", f"only the {_DIAGNOSTICS_TYPE} topic has heartbeat keys")
+    topic = d.get("topic", "")
+    if topic.startswith("~/") and (len(d["subscribers"]) != 1 or "any" in d["subscribers"]):
+        raise SchemaError(path, "subscribers", f"a private topic ({topic}) belongs to the nodes of one subscriber "
+                          f"role: name exactly one, not {d['subscribers']!r}")  # fmt: skip
+    constraints = d.get("constraints") or {}
+    for i, group in enumerate(constraints.get("same_length", [])):
+        for field in group:
+            if field not in props or "array" not in _types(props[field]):
+                raise SchemaError(path, f"constraints.same_length.{i}", f"{field!r} is not an array field of this schema")
+    row_symbols = {s["rows"] for s in (d.get("segments") or {}).values() if isinstance(s["rows"], str)}
+    for symbol, field in (constraints.get("rows_sum") or {}).items():
+        if symbol not in row_symbols:
+            raise SchemaError(path, f"constraints.rows_sum.{symbol}", f"{symbol!r} is not the row symbol of any segment")
+        spec = props.get(field)
+        if spec is None or "array" not in _types(spec) or _types(spec.get("items", {})) != {"integer"}:
+            raise SchemaError(path, f"constraints.rows_sum.{symbol}", f"{field!r} is not an integer-array field")
 
-    def heartbeat(self, value: Any, key: str = "heartbeat") -> Mapping[str, HeartbeatKey]:
-        d = self.mapping(value, key)
-        out = {}
-        for name, spec in d.items():
-            k = f"{key}.{name}"
-            if not isinstance(name, str) or not _HB_KEY.match(name):
-                raise self.fail(k, f"key name {name!r} is not words of a-z and _ (a <word> matches any one word)")
-            spec = dict(self.mapping(spec, k))
-            for who in ("from", "read_by"):
-                if who not in spec or not isinstance(spec[who], list):
-                    raise self.fail(f"{k}.{who}", "required key is missing: a list of node roles (may be empty for read_by)")
-            sent_by = tuple(self.string(v, f"{k}.from") for v in spec.pop("from"))
-            read_by = tuple(self.string(v, f"{k}.read_by") for v in spec.pop("read_by"))
-            if not sent_by:
-                raise self.fail(f"{k}.from", "name the roles that send this key (or any)")
-            fs = self.field("value", spec, k)
-            if fs.type not in ("str", "int", "float"):
-                raise self.fail(f"{k}.type", "a heartbeat value is a str, int or float")
-            regex = "^" + " ".join(r"\S+" if w.startswith("<") else re.escape(w) for w in name.split(" ")) + "$"
-            out[name] = HeartbeatKey(name, fs, sent_by, read_by, re.compile(regex))
-        return MappingProxyType(out)
 
-    def segments(self, value: Any, key: str = "segments") -> Mapping[str, SegmentSpec]:
-        d = self.mapping(value, key)
-        if not d:
-            raise self.fail(key, "a multiarray schema needs at least one segment")
-        out = {}
-        for name, spec in d.items():
-            k = f"{key}.{name}"
-            if not isinstance(name, str) or not _IDENT.match(name):
-                raise self.fail(k, f"segment name {name!r} is not an identifier")
-            s = self.mapping(spec, k)
-            self.keys(s, k, _SEGMENT_KEYS, {"rows", "columns", "description"})
-            rows, cols = s["rows"], s["columns"]
-            if isinstance(rows, str):
-                if not _IDENT.match(rows) or rows in COLUMN_SYMBOLS:
-                    raise self.fail(f"{k}.rows", f"row symbol {rows!r} must be an identifier other than "
-                                    f"{', '.join(COLUMN_SYMBOLS)}")  # fmt: skip
-            else:
-                self.integer(rows, f"{k}.rows", 0)
-            max_rows = s.get("max_rows")
-            if isinstance(rows, str):
-                if max_rows is None:
-                    raise self.fail(f"{k}.max_rows", f"required key is missing: rows {rows!r} is symbolic, declare the most")
-                self.integer(max_rows, f"{k}.max_rows", 1)
-            elif max_rows is not None:
-                raise self.fail(f"{k}.max_rows", "only segments with symbolic rows take max_rows")
-            if isinstance(cols, str):
-                if cols not in COLUMN_SYMBOLS:
-                    raise self.fail(f"{k}.columns", f"{cols!r} is not one of {', '.join(COLUMN_SYMBOLS)} or a count")
-            else:
-                self.integer(cols, f"{k}.columns", 1)
-            units = self.string(s["units"], f"{k}.units") if s.get("units") is not None else None
-            out[name] = SegmentSpec(name, rows, cols, units, self.string(s["description"], f"{k}.description"), max_rows)
-        return MappingProxyType(out)
+def _heartbeat_keys(path: Path, hb: dict) -> Mapping[str, HeartbeatKey]:
+    _check_json_schema(path, hb, "heartbeat")
+    if hb.get("additionalProperties") is not False:
+        raise SchemaError(path, "heartbeat.additionalProperties", "must be false: an undeclared key drops the heartbeat")
+    out = {}
+    entries = [(k, v, f"heartbeat.properties.{k}", None) for k, v in hb.get("properties", {}).items()]
+    entries += [(v.get("title"), v, f"heartbeat.patternProperties.{k}", k) for k, v in hb.get("patternProperties", {}).items()]
+    for name, spec, key, regex in entries:
+        if not isinstance(name, str) or not _HB_KEY.match(name):
+            raise SchemaError(path, key if regex is None else f"{key}.title", f"key name {name!r} is not words of a-z "
+                              "and _ (a <word> matches any one word; a pattern property's title names it)")  # fmt: skip
+        for who in ("from", "read_by"):
+            if not isinstance(spec.get(who), list) or not all(isinstance(v, str) and v for v in spec[who]):
+                raise SchemaError(path, f"{key}.{who}", "required key is missing: a list of node roles (may be "
+                                  "empty for read_by)")  # fmt: skip
+        if not spec["from"]:
+            raise SchemaError(path, f"{key}.from", "name the roles that send this key (or any)")
+        if not (_types(spec) <= {"string", "integer", "number"}) or (not _types(spec) and "enum" not in spec):
+            raise SchemaError(path, f"{key}.type", "a heartbeat value is a string, integer or number")
+        if regex is None:
+            regex = "^" + re.escape(name) + "$"
+        elif regex != "^" + " ".join(r"\S+" if w.startswith("<") else re.escape(w) for w in name.split(" ")) + "$":
+            raise SchemaError(path, key, f"the pattern must be the title's words, a <word> as \\S+ ({name!r})")
+        out[name] = HeartbeatKey(name, _freeze(spec), tuple(spec["from"]), tuple(spec["read_by"]), re.compile(regex))
+    return MappingProxyType(out)
 
-    def constraints(self, value: Any, fields: Mapping[str, FieldSpec], segments: Mapping[str, SegmentSpec],
-                    key: str = "constraints") -> tuple[tuple[tuple[str, ...], ...], Mapping[str, str]]:  # fmt: skip
-        d = self.mapping(value, key)
-        self.keys(d, key, {"same_length", "rows_sum"}, set())
-        groups = []
-        for i, group in enumerate(d.get("same_length") or []):
-            k = f"{key}.same_length[{i}]"
-            if not isinstance(group, list) or len(group) < 2:
-                raise self.fail(k, "expected a list of two or more list fields")
-            for name in group:
-                if name not in fields or not fields[name].type.startswith("list["):
-                    raise self.fail(k, f"{name!r} is not a list field of this schema")
-            groups.append(tuple(group))
-        rows_sum = {}
-        row_symbols = {s.rows for s in segments.values() if isinstance(s.rows, str)}
-        for symbol, name in self.mapping(d.get("rows_sum") or {}, f"{key}.rows_sum").items():
-            k = f"{key}.rows_sum.{symbol}"
-            if symbol not in row_symbols:
-                raise self.fail(k, f"{symbol!r} is not the row symbol of any segment")
-            if name not in fields or fields[name].type != "list[int]":
-                raise self.fail(k, f"{name!r} is not a list[int] field of this schema")
-            rows_sum[symbol] = name
-        return tuple(groups), MappingProxyType(rows_sum)
 
-    def schema(self, d: Any) -> Schema:
-        d = self.mapping(d, "(top level)")
-        kind = d.get("kind")
-        if kind not in KINDS:
-            raise self.fail("kind", f"{kind!r} is not one of {', '.join(KINDS)}")
-        if kind == "topic":
-            self.keys(d, "", _TOP_KEYS_TOPIC, _TOP_KEYS_COMMON - {"fields"} | {"topic", "publishers", "subscribers"})
-        else:
-            self.keys(d, "", _TOP_KEYS_SERVICE, _TOP_KEYS_COMMON - {"fields"} | {"service", "server", "clients"})
-        name = self.string(d["name"], "name")
-        if name != self.path.stem:
-            raise self.fail("name", f"{name!r} must equal the file name's stem {self.path.stem!r}")
-        if not _IDENT.match(name):
-            raise self.fail("name", f"{name!r} is not an identifier")
-        rel = self.string(d["topic" if kind == "topic" else "service"], kind if kind == "topic" else "service")
-        if not _REL_NAME.match(rel.lstrip("/").removeprefix("~/")) or (rel.startswith("~/") and kind != "topic"):
-            raise self.fail(kind, f"{rel!r} is not a valid ROS name (lowercase words joined by _ and /; "
-                                  f"a topic may be private to its subscriber: ~/name)")
-        if rel.startswith("~/") and (len(d.get("subscribers") or []) != 1 or "any" in (d.get("subscribers") or [])):
-            raise self.fail("subscribers", f"a private topic ({rel}) belongs to the nodes of one subscriber role: "
-                                           f"name exactly one, not {d.get('subscribers')!r}")
-        type_name = self.string(d["type"], "type")
-        m = _ROS_TYPE.match(type_name)
-        if not m:
-            raise self.fail("type", f"{type_name!r} is not a ROS type name like std_msgs/msg/String")
-        if (m.group(2) == "srv") != (kind == "service"):
-            raise self.fail("type", f"a {kind} needs a {'srv' if kind == 'service' else 'msg'} type, got {type_name!r}")
-        version = self.integer(d["version"], "version", 1)
-        encoding = d["encoding"]
-        if encoding not in ENCODINGS:
-            raise self.fail("encoding", f"{encoding!r} is not one of {', '.join(ENCODINGS)}")
-        if kind == "service" and encoding != "native":
-            raise self.fail("encoding", "services use the native encoding")
-        if encoding == "multiarray_json_header" and type_name != _MULTIARRAY_TYPE:
-            raise self.fail("type", f"the multiarray_json_header encoding needs {_MULTIARRAY_TYPE}")
-        if encoding == "json_string" and type_name != _STRING_TYPE:
-            raise self.fail("type", f"the json_string encoding needs {_STRING_TYPE}")
-        self.limits = encoding != "native"
-        max_bytes = None
-        if self.limits:
-            if "max_bytes" not in d:
-                raise self.fail("max_bytes", "required key is missing: the largest message accepted, in bytes")
-            max_bytes = self.integer(d["max_bytes"], "max_bytes", 1)
-        elif "max_bytes" in d:
-            raise self.fail("max_bytes", "a native schema is not encoded by the codec: no max_bytes")
-        fields = self.fields(d.get("fields"), "fields")
-        heartbeat = MappingProxyType({})
-        if "heartbeat" in d:
-            if type_name != _DIAGNOSTICS_TYPE:
-                raise self.fail("heartbeat", f"only the {_DIAGNOSTICS_TYPE} topic has heartbeat keys")
-            heartbeat = self.heartbeat(d["heartbeat"])
-        if encoding == "multiarray_json_header":
-            if "segments" not in d:
-                raise self.fail("segments", "required key is missing (the multiarray_json_header encoding)")
-            segments = self.segments(d["segments"])
-        else:
-            if d.get("segments"):
-                raise self.fail("segments", f"only the multiarray_json_header encoding has segments, not {encoding}")
-            segments = MappingProxyType({})
-        same_length, rows_sum = self.constraints(d.get("constraints") or {}, fields, segments)
-        return Schema(
-            name=name,
-            kind=kind,
-            topic=rel if kind == "topic" else None,
-            service=rel if kind == "service" else None,
-            type=type_name,
-            version=version,
-            encoding=encoding,
-            qos=self.qos(d["qos"]),
-            publishers=self.names(d["publishers"], "publishers") if kind == "topic" else (),
-            subscribers=self.names(d["subscribers"], "subscribers") if kind == "topic" else (),
-            server=self.string(d["server"], "server") if kind == "service" else None,
-            clients=self.names(d["clients"], "clients") if kind == "service" else (),
-            description=self.string(d["description"], "description"),
-            fields=fields,
-            segments=segments,
-            same_length=same_length,
-            rows_sum=rows_sum,
-            path=str(self.path),
-            max_bytes=max_bytes,
-            heartbeat=heartbeat,
-        )
+def _compile(schema: Mapping[str, Any]) -> Callable[[Any], Any]:
+    import fastjsonschema
+
+    return fastjsonschema.compile(_thaw(schema))
+
+
+def _thaw(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {k: _thaw(v) for k, v in value.items()}
+    if isinstance(value, tuple):
+        return [_thaw(v) for v in value]
+    return value
 
 
 def load_schema(path: Path | str) -> Schema:
-    """Parse and check one schema file; :class:`SchemaError` names the file and the offending key."""
+    """Read and check one contract file; :class:`SchemaError` names the file and the offending key."""
+    import jsonschema
+
     path = Path(path)
-    parser = _Parser(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise SchemaError(path, "", f"cannot be read: {exc}") from None
     try:
-        data = yaml.safe_load(text)
+        d = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise SchemaError(path, "", f"is not valid YAML: {exc}") from None
-    return parser.schema(data)
+    if not isinstance(d, dict):
+        raise SchemaError(path, "", f"expected a mapping of contract keys, got {type(d).__name__}")
+    err = jsonschema.exceptions.best_match(_contract_validator(str(path.parent)).iter_errors(d))
+    if err is not None:
+        raise _schema_error(path, err)
+    _check_contract(path, d)
+    kind, encoding = d["kind"], d["encoding"]
+    segments = MappingProxyType({n: SegmentSpec(n, s["rows"], s["columns"], s.get("units"), s["description"].strip(),
+                                                s.get("max_rows")) for n, s in (d.get("segments") or {}).items()})  # fmt: skip
+    constraints = d.get("constraints") or {}
+    heartbeat = _heartbeat_keys(path, d["heartbeat"]) if "heartbeat" in d else MappingProxyType({})
+    message = _freeze(d["message"])
+    q = d["qos"]
+    return Schema(
+        name=d["name"],
+        kind=kind,
+        topic=d["topic"] if kind == "topic" else None,
+        service=d["service"] if kind == "service" else None,
+        type=d["type"],
+        version=d["version"],
+        encoding=encoding,
+        qos=QoSSpec(q["reliability"], q["history"], q["depth"], q["durability"]),
+        publishers=tuple(d.get("publishers", ())),
+        subscribers=tuple(d.get("subscribers", ())),
+        server=d.get("server"),
+        clients=tuple(d.get("clients", ())),
+        description=d["description"].strip(),
+        message=message,
+        segments=segments,
+        same_length=tuple(tuple(g) for g in constraints.get("same_length", ())),
+        rows_sum=MappingProxyType(dict(constraints.get("rows_sum") or {})),
+        path=str(path),
+        max_bytes=d.get("max_bytes"),
+        heartbeat=heartbeat,
+        heartbeat_schema=_freeze(d["heartbeat"]) if "heartbeat" in d else None,
+        validate=_compile(message) if encoding != "native" else None,
+        validate_heartbeat=_compile(d["heartbeat"]) if "heartbeat" in d else None,
+    )
 
 
 def default_schema_dir() -> Path:
@@ -736,121 +605,103 @@ def _describe(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _check_scalar(spec: FieldSpec, elem: str, value: Any, topic: str, where: str) -> Any:
-    if value is None:
-        raise CodecError("bad_field", topic, "expected a value, got null", where)
-    if elem == "str":
-        if not isinstance(value, str):
-            raise CodecError("bad_field", topic, f"expected a string, got {_describe(value)}", where)
-        if spec.min_length is not None and len(value) < spec.min_length:
-            need = "a non-empty string" if spec.min_length == 1 else f"at least {spec.min_length} characters"
-            raise CodecError("bad_field", topic, f"expected {need}, got {value!r}", where)
-        if spec.max_length is not None and len(value) > spec.max_length:
-            raise CodecError("oversized", topic, f"expected at most {spec.max_length} characters, got {len(value)}", where)
-    elif elem == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise CodecError("bad_field", topic, f"expected an int, got {_describe(value)}", where)
-    elif elem == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise CodecError("bad_field", topic, f"expected a number, got {_describe(value)}", where)
-        value = float(value)
-        if not math.isfinite(value):
-            raise CodecError("not_finite", topic, f"expected a finite number, got {value!r}", where)
-    elif elem == "bool":
-        if not isinstance(value, bool):
-            raise CodecError("bad_field", topic, f"expected true or false, got {_describe(value)}", where)
-    if spec.enum is not None and value not in spec.enum:
-        allowed = ", ".join(map(str, spec.enum))
-        raise CodecError("bad_field", topic, f"expected one of {allowed}, got {_describe(value)}", where)
-    if spec.min is not None and value < spec.min:
-        raise CodecError("bad_field", topic, f"expected {elem} >= {spec.min}, got {value!r}", where)
-    if spec.max is not None and value > spec.max:
-        raise CodecError("bad_field", topic, f"expected {elem} <= {spec.max}, got {value!r}", where)
-    return value
+_OVERSIZE_RULES = frozenset({"maxLength", "maxItems", "maxProperties"})
+_TYPE_WORDS = {"string": "a string", "integer": "an int", "number": "a number", "boolean": "true or false",
+               "array": "a list", "object": "an object", "null": "null"}
 
 
-def _check_free(value: Any, topic: str, where: str) -> Any:
-    """A free-form JSON value (dict fields without ``values``): str keys, finite numbers."""
-    if isinstance(value, float) and not math.isfinite(value):
-        raise CodecError("not_finite", topic, f"expected a finite number, got {value!r}", where)
-    if isinstance(value, dict):
-        for k, v in value.items():
-            if not isinstance(k, str):
-                raise CodecError("bad_field", topic, f"keys must be strings, got {k!r}", where)
-            _check_free(v, topic, f"{where}.{k}")
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            _check_free(v, topic, f"{where}[{i}]")
-    elif value is not None and not isinstance(value, (str, int, float, bool)):
-        raise CodecError("bad_field", topic, f"not a JSON value: {_describe(value)}", where)
-    return value
-
-
-def _check_value(spec: FieldSpec, value: Any, topic: str, where: str) -> Any:
-    if value is None:
-        if spec.nullable:
-            return None
-        raise CodecError("bad_field", topic, f"expected {spec.type}, got null", where)
-    ftype = spec.type
-    if ftype.startswith("list["):
-        if not isinstance(value, list):
-            raise CodecError("bad_field", topic, f"expected {ftype}, got {_describe(value)}", where)
-        n = len(value)
-        if spec.min_items is not None and n < spec.min_items:
-            raise CodecError("bad_field", topic, f"expected at least {spec.min_items} items, got {n}", where)
-        if spec.max_items is not None and n > spec.max_items:
-            raise CodecError("oversized", topic, f"expected at most {spec.max_items} items, got {n}", where)
-        elem = ftype[5:-1]
-        if elem == "dict":
-            out = []
-            for i, item in enumerate(value):
-                if not isinstance(item, dict):
-                    raise CodecError("bad_field", topic, f"expected an object, got {_describe(item)}", f"{where}[{i}]")
-                out.append(_check_record(spec.items, item, topic, f"{where}[{i}].") if spec.items is not None
-                           else _check_free(item, topic, f"{where}[{i}]"))  # fmt: skip
-            return out
-        return [_check_scalar(spec, elem, v, topic, f"{where}[{i}]") for i, v in enumerate(value)]
-    if ftype == "dict":
-        if not isinstance(value, dict):
-            raise CodecError("bad_field", topic, f"expected an object, got {_describe(value)}", where)
-        if spec.max_items is not None and len(value) > spec.max_items:
-            raise CodecError("oversized", topic, f"expected at most {spec.max_items} keys, got {len(value)}", where)
-        if spec.values is None:
-            return _check_free(value, topic, where)
-        out = {}
-        for k, v in value.items():
-            if not isinstance(k, str):
-                raise CodecError("bad_field", topic, f"keys must be strings, got {k!r}", where)
-            out[k] = _check_value(spec.values, v, topic, f"{where}.{k}")
-        return out
-    return _check_scalar(spec, ftype, value, topic, where)
-
-
-def _check_record(specs: Mapping[str, FieldSpec], data: dict, topic: str, prefix: str = "") -> dict:
-    """``data`` checked against ``specs``: no unknown keys, every required one; returned in schema order."""
-    for key in data:
-        if key not in specs:
-            expected = ", ".join(specs) or "none"
-            raise CodecError("bad_field", topic, f"unknown field (expected: {expected})", f"{prefix}{key}")
-    out = {}
-    for name, spec in specs.items():
-        if name not in data:
-            if spec.optional:
-                continue
-            raise CodecError("missing_field", topic, f"required {spec.type} field is missing", f"{prefix}{name}")
-        out[name] = _check_value(spec, data[name], topic, f"{prefix}{name}")
+def _where(path) -> str:
+    """fastjsonschema's path (['data', 'returns', '2']) as the codec names a field: ``returns[2]``."""
+    out = ""
+    for p in path[1:]:
+        out += f"[{p}]" if p.isdigit() and out else (f".{p}" if out else p)
     return out
 
 
-def _check_fields(schema: Schema, data: dict) -> dict:
-    topic = schema.relative_name
-    out = _check_record(schema.fields, data, topic)
+def _field_error(schema: Schema, err: Any, topic: str | None = None) -> CodecError:
+    """A fastjsonschema rejection as the CodecError of the codec's reasons, naming the field."""
+    topic = topic or schema.relative_name
+    where, rule, value, definition = _where(err.path), err.rule, err.value, err.definition
+    join = (lambda k: f"{where}.{k}") if where else (lambda k: k)
+    if rule == "required" and isinstance(value, dict):
+        missing = next((k for k in err.rule_definition if k not in value), "?")
+        return CodecError("missing_field", topic, "required field is missing", join(missing))
+    if rule == "additionalProperties" and isinstance(value, dict):
+        known = definition.get("properties", {})
+        pats = [re.compile(p) for p in definition.get("patternProperties", {})]
+        extra = next((k for k in value if k not in known and not any(p.search(k) for p in pats)), "?")
+        expected = ", ".join(k for k in known if k not in RESERVED_KEYS) or "none"
+        return CodecError("bad_field", topic, f"unknown field (expected: {expected})", join(extra))
+    rd = err.rule_definition
+    size = len(value) if isinstance(value, (str, list, dict)) else None
+    expected = {
+        "type": lambda: "expected " + " or ".join(_TYPE_WORDS.get(t, t) for t in (rd if isinstance(rd, list) else [rd])),
+        "enum": lambda: "expected one of " + ", ".join("null" if v is None else str(v) for v in rd),
+        "minimum": lambda: f"expected >= {rd}",
+        "maximum": lambda: f"expected <= {rd}",
+        "minLength": lambda: "expected a non-empty string" if rd == 1 else f"expected at least {rd} characters",
+        "maxLength": lambda: f"expected at most {rd} characters, got {size}",
+        "minItems": lambda: f"expected at least {rd} items, got {size}",
+        "maxItems": lambda: f"expected at most {rd} items, got {size}",
+        "maxProperties": lambda: f"expected at most {rd} keys, got {size}",
+        "pattern": lambda: f"expected a string matching {rd}",
+    }.get(rule)
+    text = expected() if expected else err.message.removeprefix(err.name).strip()
+    if rule not in _OVERSIZE_RULES and rule not in ("minItems",):
+        text += f", got {_describe(value)}"
+    return CodecError("oversized" if rule in _OVERSIZE_RULES else "bad_field", topic, text, where or None)
+
+
+def _check_object(schema: Schema, obj: dict) -> None:
+    """``obj`` (the whole JSON object, envelope included) against the schema's `message` and constraints."""
+    import fastjsonschema
+
+    try:
+        schema.validate(obj)  # type: ignore[misc]
+    except fastjsonschema.JsonSchemaValueException as err:
+        raise _field_error(schema, err) from None
     for group in schema.same_length:
-        present = [(name, len(out[name])) for name in group if out.get(name) is not None]
+        present = [(name, len(obj[name])) for name in group if obj.get(name) is not None]
         if len({n for _, n in present}) > 1:
             lengths = ", ".join(f"{name}={n}" for name, n in present)
-            raise CodecError("wrong_length", topic, f"lists must have equal lengths, got {lengths}", group[0])
-    return out
+            raise CodecError("wrong_length", schema.relative_name, f"lists must have equal lengths, got {lengths}",
+                             group[0])  # fmt: skip
+
+
+def _nonfinite_at(value: Any, where: str = "") -> str | None:
+    """The path of the first NaN/inf in a JSON-able value, or None."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else where
+    if isinstance(value, dict):
+        for k, v in value.items():
+            found = _nonfinite_at(v, f"{where}.{k}" if where else str(k))
+            if found is not None:
+                return found
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            found = _nonfinite_at(v, f"{where}[{i}]")
+            if found is not None:
+                return found
+    return None
+
+
+def _checked_text(schema: Schema, fields: Any, separators=None) -> tuple[dict, str]:
+    """The envelope and ``fields`` (schema order), checked, and their JSON text (for the encoders)."""
+    body = _to_jsonable(_strip_reserved(schema, fields))
+    obj: dict[str, Any] = {"schema": schema.name, "v": schema.version}
+    obj.update((k, body[k]) for k in schema.fields if k in body)
+    obj.update((k, v) for k, v in body.items() if k not in obj)  # unknown: rejected by the check
+    _check_object(schema, obj)
+    try:
+        text = json.dumps(obj, separators=separators, allow_nan=False)
+    except ValueError:
+        where = _nonfinite_at(body)
+        raise CodecError("not_finite", schema.relative_name, "expected a finite number, got NaN or inf", where) from None
+    except TypeError as exc:
+        raise CodecError("bad_field", schema.relative_name, f"not a JSON value: {exc}") from None
+    for key in ("schema", "v"):
+        obj.pop(key)
+    return obj, text
 
 
 def _strip_reserved(schema: Schema, fields: Any) -> dict:
@@ -881,7 +732,8 @@ def _parse_float(token: str) -> float:
 
 
 def _parse_object(schema: Schema, text: Any, what: str) -> dict:
-    """The JSON object in ``text`` after checking its ``schema`` and ``v`` keys (which are removed)."""
+    """The JSON object in ``text``, checked against the schema (its envelope ``schema``, ``v``, ``run`` and
+    ``mac`` removed)."""
     topic = schema.relative_name
     if not isinstance(text, str):
         raise CodecError("bad_header", topic, f"{what} is not a string")
@@ -902,6 +754,7 @@ def _parse_object(schema: Schema, text: Any, what: str) -> dict:
         raise CodecError("bad_header", topic, f"{what} has no integer \"v\" (version), got {_describe(version)}")
     if version != schema.version:
         raise CodecError("unknown_version", topic, f"expected version {schema.version}, got {version}")
+    _check_object(schema, obj)
     for key in RESERVED_KEYS:  # the run signature was checked before the codec (nodes/auth.py)
         obj.pop(key, None)
     return obj
@@ -1008,7 +861,7 @@ def encode(schema: Schema, header: dict, segments: Mapping[str, np.ndarray] | No
     _require(schema, "multiarray_json_header", "encode")
     topic = schema.relative_name
     dims = _check_dims(dims)
-    fields = _check_fields(schema, _to_jsonable(_strip_reserved(schema, header)))
+    fields, label = _checked_text(schema, header, separators=(",", ":"))
     if segments is None:
         segments = {}
     names = list(schema.segments)
@@ -1040,8 +893,6 @@ def encode(schema: Schema, header: dict, segments: Mapping[str, np.ndarray] | No
     if not np.isfinite(flat).all():
         bad = next(n for n, a in zip(names, arrays) if not np.isfinite(a).all())
         raise CodecError("not_finite", topic, "NaN or inf in the data (after conversion to float32)", bad)
-    label = json.dumps({"schema": schema.name, "v": schema.version, **fields}, separators=(",", ":"),
-                       allow_nan=False)  # fmt: skip
     total = int(flat.size)
     msg = Float32MultiArray()
     msg.layout.dim = [MultiArrayDimension(label=label, size=total, stride=total)] + [
@@ -1072,7 +923,7 @@ def decode(schema: Schema, msg: Any, dims: Mapping[str, int] | None = None) -> t
     dim = layout.dim
     if not dim:
         raise CodecError("bad_header", topic, "layout.dim is empty: no dim[0] JSON header")
-    fields = _check_fields(schema, _parse_object(schema, dim[0].label, "layout.dim[0].label"))
+    fields = _parse_object(schema, dim[0].label, "layout.dim[0].label")
     data = msg.data
     data = np.frombuffer(data, np.float32) if isinstance(data, array.array) else np.asarray(data, np.float32)
     total = int(data.size)
@@ -1118,11 +969,7 @@ def decode(schema: Schema, msg: Any, dims: Mapping[str, int] | None = None) -> t
 def encode_json(schema: Schema, fields: dict) -> String:
     """A ``std_msgs/msg/String`` holding ``{"schema": ..., "v": ..., **fields}``, after checking them."""
     _require(schema, "json_string", "encode_json")
-    checked = _check_fields(schema, _to_jsonable(_strip_reserved(schema, fields)))
-    try:
-        text = json.dumps({"schema": schema.name, "v": schema.version, **checked}, allow_nan=False)
-    except ValueError as exc:  # a non-finite number in free-form content (checked already; belt and braces)
-        raise CodecError("not_finite", schema.relative_name, str(exc)) from None
+    _, text = _checked_text(schema, fields)
     msg = String(data=text)
     check_size(schema, msg)
     return msg
@@ -1134,7 +981,7 @@ def decode_json(schema: Schema, msg: Any) -> dict:
     if not isinstance(msg, String):
         raise CodecError("wrong_type", schema.relative_name, f"expected std_msgs/msg/String, got {type(msg).__name__}")
     check_size(schema, msg)
-    return _check_fields(schema, _parse_object(schema, msg.data, "the JSON string"))
+    return _parse_object(schema, msg.data, "the JSON string")
 
 
 # --------------------------------------------------------------------------------------- for the callers
@@ -1181,9 +1028,11 @@ def heartbeat_key(schema: Schema, key: str) -> HeartbeatKey | None:
 
 def read_heartbeat(schema: Schema, status: Any) -> dict[str, Any]:
     """A heartbeat's key/values (a diagnostic_msgs/msg/DiagnosticStatus), each parsed to the type the schema
-    declares and checked against its range. A key the schema does not declare, or a value that does not parse
-    or is out of range, raises CodecError (``bad_field``, naming the key), so that a node acts only on values
-    of the contract (msg_schemas/diagnostics.yaml, `heartbeat:`)."""
+    declares and checked against its JSON Schema (`heartbeat:`). A key the schema does not declare, or a value
+    that does not parse or does not fit, raises CodecError (``bad_field``, naming the key), so that a node acts
+    only on values of the contract (msg_schemas/diagnostics.yaml)."""
+    import fastjsonschema
+
     topic = schema.relative_name
     out: dict[str, Any] = {}
     for kv in status.values:
@@ -1191,16 +1040,23 @@ def read_heartbeat(schema: Schema, status: Any) -> dict[str, Any]:
         hb = heartbeat_key(schema, key)
         if hb is None:
             raise CodecError("bad_field", topic, f"heartbeat key {key!r} is not declared in {Path(schema.path).name}", key)
-        elem = hb.spec.type
+        types = _types(hb.spec)  # type: ignore[arg-type]
         value: Any = text
         try:
-            if elem == "int":
+            if "integer" in types:
                 value = int(text)
-            elif elem == "float":
+            elif "number" in types:
                 value = float(text)
         except ValueError:
-            raise CodecError("bad_field", topic, f"expected {'an int' if elem == 'int' else 'a number'}, got {text!r}", key) from None
-        out[key] = _check_scalar(hb.spec, elem, value, topic, key)
+            raise CodecError("bad_field", topic, f"expected {'an int' if 'integer' in types else 'a number'}, got "
+                             f"{text!r}", key) from None  # fmt: skip
+        if isinstance(value, float) and not math.isfinite(value):
+            raise CodecError("not_finite", topic, f"expected a finite number, got {text!r}", key)
+        out[key] = value
+    try:
+        schema.validate_heartbeat(out)  # type: ignore[misc]
+    except fastjsonschema.JsonSchemaValueException as err:
+        raise _field_error(schema, err) from None
     return out
 
 

@@ -240,14 +240,14 @@ def mb_wrong_schema(topic):
 
 
 def _long_field(topic: str) -> str | None:
-    """The first string field with a max_length (the one a case makes too long), if the schema has one."""
-    return next((n for n, f in SCHEMAS[topic].fields.items() if f.type == "str" and f.max_length), None)
+    """The first string field with a maxLength (the one a case makes too long), if the schema has one."""
+    return next((n for n, f in SCHEMAS[topic].fields.items() if f.get("type") == "string" and f.get("maxLength")), None)
 
 
-def mb_oversized_field(topic):  # a string longer than its max_length
+def mb_oversized_field(topic):  # a string longer than its maxLength
     h, dims, data = _parts(topic)
     field = _long_field(topic)
-    h[field] = "x" * (SCHEMAS[topic].fields[field].max_length + 1)
+    h[field] = "x" * (SCHEMAS[topic].fields[field]["maxLength"] + 1)
     return _multiarray(_label(h), dims, data)
 
 
@@ -327,7 +327,7 @@ def js_unknown_command(topic):
 def js_oversized_field(topic):
     o = _obj(topic)
     field = _long_field(topic)
-    o[field] = "x" * (SCHEMAS[topic].fields[field].max_length + 1)
+    o[field] = "x" * (SCHEMAS[topic].fields[field]["maxLength"] + 1)
     return String(data=json.dumps(o))
 
 

@@ -8,6 +8,7 @@ import json
 import math
 import shutil
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float32MultiArray, String
 
 from serl_ros import codec
-from serl_ros.codec import CodecError, FieldSpec, Schema
+from serl_ros.codec import CodecError, Schema
 
 # rosidl's type support imports lark, which imports the deprecated sre_parse (third-party, harmless)
 pytestmark = pytest.mark.filterwarnings("ignore:module 'sre_:DeprecationWarning")
@@ -39,40 +40,49 @@ EXPECTED_SERVICES = {"srv_pause", "srv_resume", "srv_checkpoint", "srv_stop"}
 # ------------------------------------------------------------------------------------- example messages
 
 
-def example_value(spec: FieldSpec):
-    """A valid value for ``spec``, built from its type and constraints."""
-    elem = spec.element_type
-    if spec.type == "list[dict]":
-        item = example_record(spec.items) if spec.items is not None else {"key": 1, "nested": [1.5, "x", None]}
-        return [item, item]
-    if spec.type == "dict":
-        if spec.values is not None:
-            return {"node_a": example_value(spec.values), "node_b": example_value(spec.values)}
+def _types(spec) -> set:
+    t = spec.get("type")
+    return set(t) if isinstance(t, (list, tuple)) else ({t} if t else set())
+
+
+def example_value(spec):
+    """A valid value for the JSON Schema ``spec``, built from its type and constraints."""
+    types = _types(spec) - {"null"}
+    if "array" in types:
+        item = spec["items"]
+        if "object" in _types(item):
+            value = example_record(item["properties"]) if "properties" in item else {"key": 1, "nested": [1.5, "x", None]}
+            return [value, value]
+        n = min(max(spec.get("minItems", 0), 2), spec.get("maxItems", 2))
+        return [_scalar(item, i) for i in range(n)]
+    if "object" in types:
+        if isinstance(spec.get("additionalProperties"), Mapping):
+            return {"node_a": example_value(spec["additionalProperties"]),
+                    "node_b": example_value(spec["additionalProperties"])}  # fmt: skip
+        if "properties" in spec:
+            return example_record(spec["properties"])
         return {"fitness_best": 1.5, "operator_sub1": "opm", "synced": True, "test_score": None, "n": 3}
-    if elem is not None:
-        n = max(spec.min_items or 0, 2)
-        if spec.max_items is not None:
-            n = min(n, spec.max_items)
-        return [_scalar(spec, elem, i) for i in range(n)]
-    return _scalar(spec, spec.type, 0)
+    return _scalar(spec, 0)
 
 
-def _scalar(spec: FieldSpec, elem: str, i: int):
-    if spec.enum is not None:
-        return spec.enum[(len(spec.enum) - 1 + i) % len(spec.enum)]
-    if elem == "str":
+def _scalar(spec, i: int):
+    if "enum" in spec:
+        values = [v for v in spec["enum"] if v is not None]
+        return values[(len(values) - 1 + i) % len(values)]
+    elem = (_types(spec) - {"null"}).pop()
+    if elem == "string":
         return f"value_{i}"
-    if elem == "bool":
+    if elem == "boolean":
         return i % 2 == 0
-    lo = spec.min if spec.min is not None else -2
-    hi = spec.max if spec.max is not None else lo + 10
-    if elem == "int":
+    lo = spec.get("minimum", -2)
+    hi = spec.get("maximum", lo + 10)
+    if elem == "integer":
         return int(min(hi, lo + 3 + i))
-    return float(lo + (hi - lo) * 0.25 + 0.125 * i) if spec.max is not None else float(lo) + 1.625 + i
+    return float(lo + (hi - lo) * 0.25 + 0.125 * i) if "maximum" in spec else float(lo) + 1.625 + i
 
 
 def example_record(fields) -> dict:
-    return {name: example_value(spec) for name, spec in fields.items()}
+    return {name: example_value(spec) for name, spec in fields.items() if name not in codec.RESERVED_KEYS}
 
 
 def example_segments(schema: Schema, header: dict, rng=None) -> dict[str, np.ndarray]:
@@ -122,7 +132,7 @@ def test_every_schema_file_loads():
         # jobs v2: per-worker topics; control v2: expect_rl and ids; rl_actor v2: the attempt
         assert schema.name == name and schema.version == (2 if name in ("jobs", "control", "rl_actor") else 1)
         assert schema.kind == ("service" if name.startswith("srv_") else "topic")
-        assert schema.description and all(f.description for f in schema.fields.values())
+        assert schema.description and all(f.get("description") for f in schema.fields.values())
 
 
 def test_default_directory_is_this_tree():
@@ -201,11 +211,15 @@ def test_schemas_are_immutable():
 
 def _mutated(tmp_path: Path, mutate, name: str = "jobs") -> Path:
     folder = tmp_path / "schemas"
-    folder.mkdir()
+    folder.mkdir(parents=True)
     data = yaml.safe_load((SCHEMA_DIR / f"{name}.yaml").read_text())
     mutate(data)
     (folder / f"{name}.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
     return folder
+
+
+def _props(d):
+    return d["message"]["properties"]
 
 
 @pytest.mark.parametrize(
@@ -213,21 +227,29 @@ def _mutated(tmp_path: Path, mutate, name: str = "jobs") -> Path:
     [
         (lambda d: d.update(colour="red"), "colour"),
         (lambda d: d.pop("qos"), "qos"),
+        (lambda d: d.pop("message"), "message"),
         (lambda d: d.update(name="job"), "name"),
         (lambda d: d.update(kind="stream"), "kind"),
         (lambda d: d.update(version=0), "version"),
         (lambda d: d.update(encoding="pickle"), "encoding"),
         (lambda d: d.update(type="std_msgs/msg/String"), "type"),
+        (lambda d: d.update(server="coordinator"), "server"),  # a topic has no server
         (lambda d: d["qos"].update(depth=5), "qos.depth"),
         (lambda d: d["qos"].update(reliability="sometimes"), "qos.reliability"),
-        (lambda d: d["fields"]["generation"].update(type="integer"), "fields.generation.type"),
-        (lambda d: d["fields"]["generation"].update(mni=0), "fields.generation.mni"),
-        (lambda d: d["fields"]["generation"].pop("description"), "fields.generation.description"),
-        (lambda d: d["fields"]["kind"].update(min=0), "fields.kind.min"),
-        (lambda d: d["fields"].update(v={"type": "int", "description": "x"}), "fields.v"),
+        (lambda d: _props(d)["generation"].update(type="integr"), "message.properties.generation.type"),
+        (lambda d: _props(d)["generation"].update(minimum="0"), "message.properties.generation.minimum"),
+        (lambda d: _props(d)["generation"].pop("description"), "message.properties.generation.description"),
+        (lambda d: _props(d)["job_id"].pop("maxLength"), "message.properties.job_id.maxLength"),
+        (lambda d: _props(d)["v"].update(enum=[1]), "message.properties.v"),  # the envelope is the contract's version
+        (lambda d: _props(d)["schema"].update(enum=["job"]), "message.properties.schema"),
+        (lambda d: _props(d).pop("mac"), "message.properties.mac"),
+        (lambda d: d["message"].update(additionalProperties=True), "message.additionalProperties"),
+        (lambda d: d["message"].update({"$schema": "http://json-schema.org/draft-07/schema#"}), "message.$schema"),
         (lambda d: d["segments"]["params"].update(columns="n_weights"), "segments.params.columns"),
+        (lambda d: d["segments"]["params"].update(max_rows=5), "segments.params.max_rows"),  # fixed rows: no max
         (lambda d: d.update(segments={}), "segments"),
         (lambda d: d.update(constraints={"rows_sum": {"T": "episodes"}}), "constraints.rows_sum.T"),
+        (lambda d: d.update(constraints={"same_length": [["job_id", "worker"]]}), "constraints.same_length.0"),
         (lambda d: d.update(topic="~/Jobs"), "topic"),
         (lambda d: d.update(topic="~jobs"), "topic"),
         (lambda d: d.update(subscribers=["rollout_worker", "learner"]), "subscribers"),  # private to one role
@@ -241,13 +263,24 @@ def test_invalid_schema_files_name_file_and_key(tmp_path: Path, mutate, key: str
     assert "jobs.yaml" in str(info.value) and info.value.key == key, str(info.value)
 
 
+def test_a_service_contract_is_native_and_has_no_topic(tmp_path: Path):
+    for mutate, key in ((lambda d: d.update(encoding="json_string", type="std_msgs/msg/String", max_bytes=10), "encoding"),
+                        (lambda d: d.update(topic="pause"), "topic")):  # fmt: skip
+        folder = _mutated(tmp_path / key, mutate, "srv_pause")
+        with pytest.raises(codec.SchemaError) as info:
+            codec.load_schemas(folder)
+        assert "srv_pause.yaml" in str(info.value) and info.value.key == key, str(info.value)
+
+
 @pytest.mark.parametrize(
     "mutate,key",
     [
-        (lambda d: d["heartbeat"]["pid"].pop("from"), "heartbeat.pid.from"),
-        (lambda d: d["heartbeat"]["pid"].update(read_by="coordinator"), "heartbeat.pid.read_by"),
-        (lambda d: d["heartbeat"]["pid"].update(type="list[int]"), "heartbeat.pid.type"),
-        (lambda d: d["heartbeat"].update({"Bad Key": d["heartbeat"]["pid"]}), "heartbeat.Bad Key"),
+        (lambda d: d["heartbeat"]["properties"]["pid"].pop("from"), "heartbeat.properties.pid.from"),
+        (lambda d: d["heartbeat"]["properties"]["pid"].update(read_by="coordinator"), "heartbeat.properties.pid.read_by"),
+        (lambda d: d["heartbeat"]["properties"]["pid"].update(type="array"), "heartbeat.properties.pid.type"),
+        (lambda d: d["heartbeat"]["properties"].update({"Bad Key": d["heartbeat"]["properties"]["pid"]}),
+         "heartbeat.properties.Bad Key"),
+        (lambda d: d["heartbeat"].update(additionalProperties=True), "heartbeat.additionalProperties"),
     ],
 )
 def test_invalid_heartbeat_keys_name_file_and_key(tmp_path: Path, mutate, key: str):
@@ -294,6 +327,7 @@ def test_schema_file_errors(tmp_path: Path):
     shutil.copy(SCHEMA_DIR / "jobs.yaml", dup / "jobs.yaml")
     data = yaml.safe_load((SCHEMA_DIR / "jobs.yaml").read_text())
     data["name"] = "jobs2"
+    data["message"]["properties"]["schema"]["enum"] = ["jobs2"]
     (dup / "jobs2.yaml").write_text(yaml.safe_dump(data))
     with pytest.raises(codec.SchemaError, match="also the topic of jobs.yaml"):
         codec.load_schemas(dup)
@@ -854,17 +888,69 @@ def test_a_signed_message_decodes_and_every_schema_declares_its_sizes():
         if sc.encoding == "native":
             continue
         assert sc.max_bytes, name
-        for f in sc.fields.values():
-            assert f.type != "str" or f.max_length or f.enum, (name, f.name)
-            assert not (f.type.startswith("list") or f.type == "dict") or f.max_items is not None, (name, f.name)
+        for key, node in codec._walk(dict(codec._thaw(sc.message)), "message"):
+            assert "string" not in _types(node) or "maxLength" in node, (name, key)
+            assert "array" not in _types(node) or "maxItems" in node, (name, key)
         for seg in sc.segments.values():
             assert isinstance(seg.rows, int) or seg.max_rows, (name, seg.name)
 
 
 def test_a_schema_without_its_sizes_is_refused(tmp_path):
     text = (SCHEMA_DIR / "checkpoint_acks.yaml").read_text()
-    for cut, key in (("max_bytes: 65536\n", "max_bytes"), ("    max_length: 128\n", "max_length")):
+    for cut, key in (("max_bytes: 65536\n", "max_bytes"), ("      maxLength: 128\n", "maxLength")):
         p = tmp_path / "checkpoint_acks.yaml"
         p.write_text(text.replace(cut, "", 1))
         with pytest.raises(codec.SchemaError, match=key):
             codec.load_schema(p)
+
+
+# ------------------------------------------------------------- the same verdicts as the jsonschema library
+
+
+def _field_mutations(props: Mapping, required) -> list:
+    """(what, mutate) pairs that each break one rule of a message's JSON Schema."""
+    out = []
+    for name, spec in props.items():
+        if name in codec.RESERVED_KEYS:
+            continue
+        types = _types(spec)
+        out.append((f"{name}: wrong type", lambda o, n=name, t=types: o.update({n: 12345 if "string" in t or "enum" in
+                    props[n] else "a string"})))  # fmt: skip
+        if name in required:
+            out.append((f"{name}: missing", lambda o, n=name: o.pop(n)))
+        for bound, step in (("minimum", -1), ("maximum", 1)):
+            if bound in spec:
+                out.append((f"{name}: {bound}", lambda o, n=name, v=spec[bound] + step: o.update({n: v})))
+        if "maxLength" in spec:
+            out.append((f"{name}: maxLength", lambda o, n=name, k=spec["maxLength"]: o.update({n: "x" * (k + 1)})))
+        if "maxItems" in spec:
+            out.append((f"{name}: maxItems", lambda o, n=name, k=spec["maxItems"]: o.update({n: (o[n] * (k + 1))[:k + 1]})))
+        if "array" in types and "minimum" in spec.get("items", {}):
+            lo = spec["items"]["minimum"]
+            out.append((f"{name}: item minimum", lambda o, n=name, v=lo - 1: o.update({n: [v] + o[n][1:]})))
+    out.append(("unknown field", lambda o: o.update(colour="red")))
+    return out
+
+
+@pytest.mark.parametrize("name", MULTIARRAY + JSON)
+def test_the_codec_and_the_jsonschema_library_agree(name: str):
+    """Each rule of every encoded contract broken in turn: fastjsonschema's compiled check (the codec's) and the
+    jsonschema library's reference validator both refuse it; the valid example passes both."""
+    import fastjsonschema
+    import jsonschema
+
+    schema = SCHEMAS[name]
+    reference = jsonschema.Draft4Validator(codec._thaw(schema.message))
+    valid = {"schema": name, "v": schema.version, **example_record(schema.fields)}
+    assert reference.is_valid(valid) and schema.validate(json.loads(json.dumps(valid))) is not None
+    mutations = _field_mutations(schema.fields, schema.required)
+    assert len(mutations) > len(schema.fields)  # a wrong type for each field, and an unknown one
+    for what, mutate in mutations:
+        obj = json.loads(json.dumps(valid))
+        mutate(obj)
+        assert not reference.is_valid(obj), (name, what)
+        with pytest.raises(fastjsonschema.JsonSchemaValueException):
+            schema.validate(obj)
+        with pytest.raises(CodecError) as info:
+            codec._parse_object(schema, json.dumps(obj), "the test object")
+        assert info.value.reason in ("bad_field", "missing_field", "oversized"), (name, what, info.value)
