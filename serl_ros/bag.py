@@ -16,7 +16,7 @@ as the coordinator sends it. The library is `rosbags` (pure Python): it writes t
 (metadata.yaml beside the .mcap, which `ros2 bag` needs to open a bag directory), carries the Jazzy message
 definitions that go into the MCAP schema records (what Foxglove decodes with), and reads bags back.
 `mcap-ros2-support` writes a bare .mcap without rosbag2's metadata, and needs the definitions from a ROS
-install. A bag is complete when its run ends or stops (metadata.yaml is written on close); after a crash
+install (test_bag.py reads the bags with it and `mcap` too: Foxglove's readers decode them). A bag is complete when its run ends or stops (metadata.yaml is written on close); after a crash
 `ros2 bag reindex` rebuilds it.
 """
 

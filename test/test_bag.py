@@ -1,5 +1,6 @@
 """`record`: a run as a rosbag2 bag (MCAP), read back with rosbags (serl_ros/bag.py): the topics, their types
-and counts, and one decoded message of each; the node system's bag holds what serl-train's does."""
+and counts, and one decoded message of each; the node system's bag holds what serl-train's does; and Foxglove's
+own readers (`mcap`, `mcap-ros2-support`) decode every message of it the same."""
 
 from __future__ import annotations
 
@@ -23,6 +24,40 @@ TYPES = {"status": "std_msgs/msg/String", "metrics": "std_msgs/msg/String",
 
 def _bags(run: Path) -> list[Path]:
     return sorted((run / "bags").iterdir())
+
+
+def _foxglove_read(bag: Path) -> dict[str, list]:
+    """The bag's .mcap read by Foxglove's own libraries (`mcap`, and `mcap-ros2-support` decoding each message
+    with the ros2msg definitions the file carries): no rosbags, no ROS install. {topic: [decoded message]}."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    out: dict[str, list] = {}
+    with open(bag / f"{bag.name}.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        for channel in summary.channels.values():
+            assert channel.message_encoding == "cdr", channel
+            assert summary.schemas[channel.schema_id].encoding == "ros2msg", channel
+        for _, channel, _, decoded in reader.iter_decoded_messages():
+            out.setdefault(channel.topic, []).append(decoded)
+    return out
+
+
+def _same_as_foxglove(bag: Path, ours: dict) -> None:
+    """Foxglove's reader finds the same topics and counts as rosbags, and the same JSON in every String."""
+    theirs = _foxglove_read(bag)
+    assert {t: len(v) for t, v in theirs.items()} == {t: len(v) for t, v in ours.items()}
+    for topic, msgs in ours.items():
+        if msgs[0][0] == "std_msgs/msg/String":
+            assert [m.data for m in theirs[topic]] == [m.data for _, _, m in msgs]
+        if msgs[0][0] == "std_msgs/msg/Float32MultiArray":
+            assert [m.layout.dim[0].label for m in theirs[topic]] == [m.layout.dim[0].label for _, _, m in msgs]
+            np.testing.assert_array_equal(np.asarray(theirs[topic][-1].data, np.float32),
+                                          np.asarray(msgs[-1][2].data, np.float32))  # fmt: skip
+        if msgs[0][0] == "diagnostic_msgs/msg/DiagnosticArray":
+            assert [[st.name for st in m.status] for m in theirs[topic]] == [[st.name for st in m.status]
+                                                                             for _, _, m in msgs]  # fmt: skip
 
 
 def _metrics(bag: dict, ns: str) -> list[dict]:
@@ -67,6 +102,8 @@ def test_serl_train_records_status_metrics_and_the_synced_actor(train_bag):
         assert meta["storage_identifier"] == "mcap" and meta["relative_file_paths"] == [f"{b.name}.mcap"]
     bags = [read_bag(b) for b in (first, resumed)]
     assert set(bags[0]) == {"/serl/status", "/serl/metrics", "/serl/rl_actor"}  # no /diagnostics: no nodes
+    for b, ours in zip((first, resumed), bags):
+        _same_as_foxglove(b, ours)
     csv_rows = [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows(run)]
     got = _metrics(bags[0], "/serl") + _metrics(bags[1], "/serl")
     assert [r["generation"] for r in got] == [int(r["generation"]) for r in csv_rows] and len(got) >= 4
@@ -90,6 +127,7 @@ def test_node_system_bag_holds_what_serl_train_records_and_the_heartbeats(train_
     assert proc.returncode == 0, out[-3000:]
     (only,) = _bags(tmp_path / "run")
     bag = read_bag(only)
+    _same_as_foxglove(only, bag)
     assert {t: v[0][0] for t, v in bag.items()} == {
         f"{ns}/status": TYPES["status"], f"{ns}/metrics": TYPES["metrics"], f"{ns}/rl_actor": TYPES["rl_actor"],
         "/diagnostics": TYPES["diagnostics"]}
