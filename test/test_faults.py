@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -403,14 +404,19 @@ def test_a_worker_host_cut_off_for_a_minute_changes_nothing(tmp_path):
     params = params_file(tmp_path / "params.yaml", env_id="HalfCheetah-v5", max_episode_steps=1000, total_frames=30000,
                          learning_starts=1000, test_every=7000, test_episodes=1)
     ref = tmp_path / "ref"
-    assert train_main(["--config", str(params), "--run-dir", str(ref), "--quiet"]) == 0
+    # serl-train's reference runs beside the node system (which waits out the cut, paused, for a minute)
+    reference = launch([sys.executable, "-m", "serl_ros.train", "--config", str(params), "--run-dir", str(ref), "--quiet"],
+                       tmp_path / "ref.out")
     run = tmp_path / "run"
     proc = launch(["bash", str(Path(__file__).parent / "run_two_hosts.sh"), str(params), str(run)], tmp_path / "two_hosts.out",
                   {**os.environ, "CUT_AFTER_ROWS": "1", "CUT_SECONDS": "60"})
     try:
-        out = finish(proc, timeout=420)
+        out = finish(proc, timeout=480)
+        ref_out = finish(reference, timeout=300)
     finally:
         stop_process_group(proc)
+        stop_process_group(reference)
+    assert reference.returncode == 0, ref_out[-3000:]
     assert proc.returncode == 0, out[-3000:]
     assert "cut: link down after 1 generations" in out and "cut: link up" in out and "cut: resume" in out, out[-3000:]
     same_run(algorithmic(rows(run)), algorithmic(rows(ref)), run)
