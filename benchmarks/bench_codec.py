@@ -7,8 +7,8 @@
 Each message kind is encoded and decoded many times in a fresh interpreter per round (the best of 5 batches
 of calls); rounds of this tree and of REV alternate (ABAB...) so that the machine's load falls on both alike,
 and the median of the rounds is printed with the ratio (this tree / REV: below 1 is faster). The messages are the ones of a Hopper-v5 run
-with the paper's settings (obs 11, act 3, a 400-300 actor of 125,303 parameters, 5 evaluation episodes of
-200 steps per rollout job). Only the codec's public functions are used, so any revision since the codec
+with the project's settings (obs 11, act 3, the 256-256 actor of 69,635 parameters, 5 evaluation episodes
+of 200 steps per rollout job). Only the codec's public functions are used, so any revision since the codec
 existed can be measured. This is a benchmark, not a test: the numbers depend on the machine and its load.
 """
 
@@ -34,7 +34,7 @@ from serl_ros import codec
 
 S = codec.load_schemas(sys.argv[1] + "/msg_schemas")
 rng = np.random.default_rng(0)
-OBS, ACT, PARAMS, EP, STEPS = 11, 3, 125303, 5, 200
+OBS, ACT, PARAMS, EP, STEPS = 11, 3, 69635, 5, 200  # PARAMS: serl_ros.core.td3.make_actor(11, 3, 1.0)
 T = EP * STEPS
 traj = {"obs": rng.standard_normal((T, OBS)), "act": rng.standard_normal((T, ACT)), "rew": rng.standard_normal((T, 1)),
         "next_obs": rng.standard_normal((T, OBS)), "done": np.zeros((T, 1))}

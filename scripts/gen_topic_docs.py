@@ -18,7 +18,7 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 if str(REPO_ROOT) not in sys.path[:1]:
     sys.path.insert(0, str(REPO_ROOT))
 
-from serl_ros.codec import DEFAULT_NAMESPACE, Schema, load_schemas  # noqa: E402
+from serl_ros.codec import DEFAULT_NAMESPACE, Schema, json_types, load_schemas  # noqa: E402
 
 SCHEMA_DIR = REPO_ROOT / "msg_schemas"
 OUTPUT = REPO_ROOT / "docs" / "topics.md"
@@ -41,14 +41,9 @@ def _qos(schema: Schema) -> str:
     return f"{q.reliability.upper()}, {history}, {q.durability.upper()}"
 
 
-def _types(spec) -> list[str]:
-    t = spec.get("type", [])
-    return list(t) if isinstance(t, (list, tuple)) else [t]
-
-
 def _type_text(spec) -> str:
     """A JSON Schema's type in a few words: ``integer``, ``array of number``, ``object of string``."""
-    types = [t for t in _types(spec) if t != "null"]
+    types = [t for t in json_types(spec) if t != "null"]
     if not types and "enum" in spec:
         values = [v for v in spec["enum"] if v is not None]
         types = sorted({"string" if isinstance(v, str) else "integer" if isinstance(v, int) else "number"
@@ -84,9 +79,9 @@ def _bounds(spec) -> list[str]:
 def _constraint_text(spec, required: bool = True) -> str:
     """The constraints in words, e.g. ``>= 0``, ``one of a, b``, ``or null`` (the docs' column)."""
     text = ", ".join(_bounds(spec))
-    inner = spec.get("items") if "array" in _types(spec) else spec.get("additionalProperties")
+    inner = spec.get("items") if "array" in json_types(spec) else spec.get("additionalProperties")
     if isinstance(inner, Mapping) and "properties" not in inner and _bounds(inner) and not inner.get("description"):
-        each = "each item " if "array" in _types(spec) else "each value "
+        each = "each item " if "array" in json_types(spec) else "each value "
         text = ", ".join(filter(None, [text, each + ", ".join(_bounds(inner))]))
     counts = []
     if spec.get("minItems") is not None:
@@ -95,7 +90,7 @@ def _constraint_text(spec, required: bool = True) -> str:
         counts.append(f"<= {spec['maxItems']} items")
     if spec.get("maxProperties") is not None:
         counts.append(f"<= {spec['maxProperties']} keys")
-    if "null" in _types(spec) or None in spec.get("enum", ()):
+    if "null" in json_types(spec) or None in spec.get("enum", ()):
         counts.append("or null")
     return "; ".join(filter(None, [text, ", ".join(counts), "" if required else "optional"]))
 

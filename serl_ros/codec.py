@@ -43,12 +43,13 @@ import re
 import threading
 from dataclasses import dataclass
 from dataclasses import field as dc_field
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Callable, Mapping
 
 import numpy as np
+import fastjsonschema
 import yaml
 from diagnostic_msgs.msg import KeyValue
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String
@@ -62,6 +63,7 @@ __all__ = [
     "SchemaError",
     "QoSSpec",
     "MESSAGE_DRAFT",
+    "json_types",
     "SegmentSpec",
     "Schema",
     "default_schema_dir",
@@ -216,11 +218,10 @@ class Schema:
     path: str = ""
     max_bytes: int | None = None  # the largest message accepted (JSON text, or label + 4 bytes per float)
     heartbeat: Mapping[str, HeartbeatKey] = dc_field(default_factory=lambda: MappingProxyType({}))  # /diagnostics only
-    heartbeat_schema: Mapping[str, Any] | None = None  # the JSON Schema of a heartbeat's key/values
     validate: Callable[[Any], Any] | None = dc_field(default=None, repr=False)  # `message`, compiled (encoded schemas)
     validate_heartbeat: Callable[[Any], Any] | None = dc_field(default=None, repr=False)
 
-    @property
+    @cached_property
     def fields(self) -> Mapping[str, Mapping[str, Any]]:
         """The message's properties (its JSON Schema), without the envelope (schema, v, run, mac)."""
         props = self.message.get("properties", {})
@@ -386,9 +387,10 @@ def _walk(node: Any, key: str):
         yield from _walk(node["items"], f"{key}.items")
 
 
-def _types(node: dict) -> set[str]:
-    t = node.get("type")
-    return set(t) if isinstance(t, list) else {t} if t else set()
+def json_types(spec: Mapping[str, Any]) -> tuple[str, ...]:
+    """The JSON Schema ``type`` of ``spec`` as a tuple, in its order (``("number", "null")``; ``()`` without one)."""
+    t = spec.get("type")
+    return tuple(t) if isinstance(t, (list, tuple)) else (t,) if t else ()
 
 
 def _check_contract(path: Path, d: dict) -> None:
@@ -417,7 +419,7 @@ def _check_contract(path: Path, d: dict) -> None:
                 raise SchemaError(path, f"message.properties.{key}", "the run signature: an optional string "
                                   "property (nodes/auth.py)")  # fmt: skip
         for key, node in _walk(msg, "message"):
-            types = _types(node)
+            types = json_types(node)
             if "string" in types and "maxLength" not in node:
                 raise SchemaError(path, f"{key}.maxLength", "required key is missing: every string declares its "
                                   "longest (or is an enum)")  # fmt: skip
@@ -436,14 +438,14 @@ def _check_contract(path: Path, d: dict) -> None:
     constraints = d.get("constraints") or {}
     for i, group in enumerate(constraints.get("same_length", [])):
         for field in group:
-            if field not in props or "array" not in _types(props[field]):
+            if field not in props or "array" not in json_types(props[field]):
                 raise SchemaError(path, f"constraints.same_length.{i}", f"{field!r} is not an array field of this schema")
     row_symbols = {s["rows"] for s in (d.get("segments") or {}).values() if isinstance(s["rows"], str)}
     for symbol, field in (constraints.get("rows_sum") or {}).items():
         if symbol not in row_symbols:
             raise SchemaError(path, f"constraints.rows_sum.{symbol}", f"{symbol!r} is not the row symbol of any segment")
         spec = props.get(field)
-        if spec is None or "array" not in _types(spec) or _types(spec.get("items", {})) != {"integer"}:
+        if spec is None or "array" not in json_types(spec) or json_types(spec.get("items", {})) != ("integer",):
             raise SchemaError(path, f"constraints.rows_sum.{symbol}", f"{field!r} is not an integer-array field")
 
 
@@ -464,7 +466,7 @@ def _heartbeat_keys(path: Path, hb: dict) -> Mapping[str, HeartbeatKey]:
                                   "empty for read_by)")  # fmt: skip
         if not spec["from"]:
             raise SchemaError(path, f"{key}.from", "name the roles that send this key (or any)")
-        if not (_types(spec) <= {"string", "integer", "number"}) or (not _types(spec) and "enum" not in spec):
+        if not set(json_types(spec)) <= {"string", "integer", "number"} or (not json_types(spec) and "enum" not in spec):
             raise SchemaError(path, f"{key}.type", "a heartbeat value is a string, integer or number")
         if regex is None:
             regex = "^" + re.escape(name) + "$"
@@ -474,18 +476,9 @@ def _heartbeat_keys(path: Path, hb: dict) -> Mapping[str, HeartbeatKey]:
     return MappingProxyType(out)
 
 
-def _compile(schema: Mapping[str, Any]) -> Callable[[Any], Any]:
-    import fastjsonschema
-
-    return fastjsonschema.compile(_thaw(schema))
-
-
-def _thaw(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {k: _thaw(v) for k, v in value.items()}
-    if isinstance(value, tuple):
-        return [_thaw(v) for v in value]
-    return value
+def _compile(schema: dict) -> Callable[[Any], Any]:
+    """fastjsonschema's check of a message schema, compiled once when its contract loads."""
+    return fastjsonschema.compile(schema)
 
 
 def load_schema(path: Path | str) -> Schema:
@@ -535,8 +528,7 @@ def load_schema(path: Path | str) -> Schema:
         path=str(path),
         max_bytes=d.get("max_bytes"),
         heartbeat=heartbeat,
-        heartbeat_schema=_freeze(d["heartbeat"]) if "heartbeat" in d else None,
-        validate=_compile(message) if encoding != "native" else None,
+        validate=_compile(d["message"]) if encoding != "native" else None,
         validate_heartbeat=_compile(d["heartbeat"]) if "heartbeat" in d else None,
     )
 
@@ -618,9 +610,9 @@ def _where(path) -> str:
     return out
 
 
-def _field_error(schema: Schema, err: Any, topic: str | None = None) -> CodecError:
+def _field_error(schema: Schema, err: Any) -> CodecError:
     """A fastjsonschema rejection as the CodecError of the codec's reasons, naming the field."""
-    topic = topic or schema.relative_name
+    topic = schema.relative_name
     where, rule, value, definition = _where(err.path), err.rule, err.value, err.definition
     join = (lambda k: f"{where}.{k}") if where else (lambda k: k)
     if rule == "required" and isinstance(value, dict):
@@ -654,8 +646,6 @@ def _field_error(schema: Schema, err: Any, topic: str | None = None) -> CodecErr
 
 def _check_object(schema: Schema, obj: dict) -> None:
     """``obj`` (the whole JSON object, envelope included) against the schema's `message` and constraints."""
-    import fastjsonschema
-
     try:
         schema.validate(obj)  # type: ignore[misc]
     except fastjsonschema.JsonSchemaValueException as err:
@@ -1031,8 +1021,6 @@ def read_heartbeat(schema: Schema, status: Any) -> dict[str, Any]:
     declares and checked against its JSON Schema (`heartbeat:`). A key the schema does not declare, or a value
     that does not parse or does not fit, raises CodecError (``bad_field``, naming the key), so that a node acts
     only on values of the contract (msg_schemas/diagnostics.yaml)."""
-    import fastjsonschema
-
     topic = schema.relative_name
     out: dict[str, Any] = {}
     for kv in status.values:
@@ -1040,7 +1028,7 @@ def read_heartbeat(schema: Schema, status: Any) -> dict[str, Any]:
         hb = heartbeat_key(schema, key)
         if hb is None:
             raise CodecError("bad_field", topic, f"heartbeat key {key!r} is not declared in {Path(schema.path).name}", key)
-        types = _types(hb.spec)  # type: ignore[arg-type]
+        types = json_types(hb.spec)
         value: Any = text
         try:
             if "integer" in types:
