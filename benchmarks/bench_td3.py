@@ -5,6 +5,12 @@ Hopper shapes (obs 11, act 3), 256-256, batch 256. The raw loop is TD3 the plain
 Both sides sample their batch from the same kind of preloaded ReplayBuffer each step, so only the update
 differs. Rounds alternate A/B/A/B in one process; the median of project/raw per round pair is reported.
 
+Distance to the hardware: the script counts the GEMM work of one update (``update_flops``: every matrix
+product of the forward and backward passes, 404 MFLOP for these shapes; elementwise work and Adam left out)
+and measures the machine's own GEMM rate at the same thread count (``gemm_peak``: torch.mm of the update's
+dominant shape, batch x 256 x 256, and of 1024 x 1024 x 1024), then prints each side's achieved GFLOP/s and
+its fraction of that measured peak.
+
     .venv/bin/python benchmarks/bench_td3.py [--threads 2] [--seconds 3] [--rounds 5] [--warmup 2]
 """
 
@@ -90,6 +96,44 @@ class RawTD3:
                 tp.data.copy_(0.005 * p.data + 0.995 * tp.data)
 
 
+# ---------------------------------------------------------------------- the work of one update
+def _fwd(dims: list[int], batch: int) -> int:
+    """FLOPs of one forward pass of an MLP with layer widths `dims` (2 per multiply-add)."""
+    return 2 * batch * sum(a * b for a, b in zip(dims, dims[1:]))
+
+
+def update_flops(obs: int, act: int, hidden: tuple[int, ...], batch: int, policy_delay: int = 2) -> float:
+    """The GEMM FLOPs of one TD3 update, averaged over the policy delay.
+
+    Critic step: the target actor and twin target critics forward, the twin critics forward and backward
+    (weight gradients: one forward's worth each; input gradients: every layer but the first). Actor step
+    (every `policy_delay`-th): actor and Q1 forward, Q1 backward to its input (all layers, the action's
+    gradient is needed) without weight gradients, the actor backward (weight gradients, and input gradients
+    of every layer but the first)."""
+    a_dims, c_dims = [obs, *hidden, act], [obs + act, *hidden, 1]
+    a_fwd, c_fwd = _fwd(a_dims, batch), _fwd(c_dims, batch)
+    c_in_grad_but_first, a_in_grad_but_first = _fwd(c_dims[1:], batch), _fwd(a_dims[1:], batch)
+    critic = a_fwd + 2 * c_fwd + 2 * c_fwd + 2 * (c_fwd + c_in_grad_but_first)
+    actor = a_fwd + c_fwd + c_fwd + (a_fwd + a_in_grad_but_first)
+    return critic + actor / policy_delay
+
+
+def gemm_peak(m: int, k: int, n: int, seconds: float = 1.0) -> float:
+    """GFLOP/s of torch.mm (m x k) @ (k x n) on this machine at the current thread count (best of 5 bursts)."""
+    a, b = torch.randn(m, k), torch.randn(k, n)
+    out = torch.empty(m, n)
+    for _ in range(10):
+        torch.mm(a, b, out=out)
+    reps = max(1, int(seconds / 5 / max(2 * m * k * n / 50e9, 1e-6)))
+    best = float("inf")
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            torch.mm(a, b, out=out)
+        best = min(best, (time.perf_counter() - t0) / reps)
+    return 2 * m * k * n / best / 1e9
+
+
 # ---------------------------------------------------------------------- harness
 def run_for(step, seconds: float) -> float:
     """Updates per second of ``step()`` over about ``seconds`` (checked every 16 updates)."""
@@ -142,13 +186,25 @@ def main() -> None:
     run_for(step_project, args.warmup)
     run_for(step_raw, args.warmup)
 
-    ratios = []
+    ratios, rates_a, rates_b = [], [], []
     for r in range(args.rounds):
         a = run_for(step_project, args.seconds)
         b = run_for(step_raw, args.seconds)
         ratios.append(a / b)
+        rates_a.append(a)
+        rates_b.append(b)
         print(f"round {r + 1}: project {a:7.1f} upd/s   raw {b:7.1f} upd/s   ratio {a / b:.3f}")
-    print(f"median ratio project/raw: {statistics.median(ratios):.3f}  (goal >= 0.95)")
+    print(f"median ratio project/raw: {statistics.median(ratios):.3f}  (issue 13's goal: >= 1.8)")
+    flops = update_flops(OBS, ACT, (256, 256), BATCH)
+    peak_dom, peak_big = gemm_peak(BATCH, 256, 256), gemm_peak(1024, 1024, 1024)
+    peak = max(peak_dom, peak_big)
+    print(f"GEMM work per update {flops / 1e6:.0f} MFLOP; measured GEMM peak ({torch.get_num_threads()} threads): "
+          f"{peak_dom:.1f} GFLOP/s at {BATCH}x256x256, {peak_big:.1f} GFLOP/s at 1024^3")
+    for name, rates in (("project", rates_a), ("raw", rates_b)):
+        g = statistics.median(rates) * flops / 1e9
+        print(f"  {name:8s} {statistics.median(rates):7.1f} upd/s = {g:6.1f} GFLOP/s = {100 * g / peak:4.1f} % of the "
+              f"measured peak ({100 * g / peak_dom:4.1f} % of the {BATCH}x256x256 rate); "
+              f"{1e3 / statistics.median(rates):.2f} ms per update, of which the GEMMs at that rate: {1e3 * flops / (peak_dom * 1e9):.2f} ms")
     print("load after: ", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
 
 
