@@ -9,12 +9,13 @@ its median ratio to the project's update per round; the seconds each option's fi
 
     .venv/bin/python benchmarks/bench_td3_options.py [--threads 2] [--rounds 6] [--seconds 2] [--options ...]
 
-Options (experiments: the package uses none of them unless docs/results.md says it does):
-- ``ensemble``: the twin critics as one stacked network, one ``torch.baddbmm`` per layer for Q1 and Q2
-  (and for their targets); the actor loss through Q1's slice only.
-- ``manual``: no autograd: the forward passes keep their activations and the backward passes are written
-  out (``g.t() @ x`` for weights, ``g @ W`` and the ReLU mask for inputs), gradients handed to the same
-  fused Adam.
+The project's update uses the twin critics as one stacked ensemble (one ``torch.baddbmm`` per layer for Q1
+and Q2 and for their targets; the actor loss through Q1's slice), adopted on 2026-12-17 from this script.
+Options (experiments, or the code before; docs/results.md says which were adopted):
+- ``two_networks``: the critic as it was before: Q1 and Q2 two separate MLPs (nn.Linear layers).
+- ``manual``: ``two_networks`` without autograd: the forward passes keep their activations and the backward
+  passes are written out (``g.t() @ x`` for weights, ``g @ W`` and the ReLU mask for inputs), gradients
+  handed to the same fused Adam.
 - ``compiled``: the critic loss and the actor loss each through ``torch.compile`` (inductor: C++/OpenMP
   kernels for the elementwise work, the GEMMs stay MKL's); backward and Adam as the project does them.
 - ``inplace_relu``: the project's networks with ``nn.ReLU(inplace=True)``.
@@ -60,38 +61,37 @@ class _Rewired(TD3):
         self._tgt = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
 
 
-class EnsembleCritic(nn.Module):
-    """Q1 and Q2 stacked: weights (2, in, out), biases (2, 1, out), from the project's two MLPs."""
+class TwoNetworkCritic(nn.Module):
+    """The critic before 2026-12-17: Q1 and Q2 as two nn.Sequential MLPs, evaluated one after the other,
+    with the ensemble's weights."""
 
     def __init__(self, critic: nn.Module):
         super().__init__()
-        pairs = list(zip(_linears(critic.q1_net), _linears(critic.q2_net)))
-        self.w = nn.ParameterList([nn.Parameter(torch.stack([a.weight.detach().t(), b.weight.detach().t()]).contiguous())
-                                   for a, b in pairs])
-        self.b = nn.ParameterList([nn.Parameter(torch.stack([a.bias.detach(), b.bias.detach()]).unsqueeze(1).contiguous())
-                                   for a, b in pairs])
+        nets = []
+        for q in (0, 1):
+            layers = critic.layers(q)
+            mods: list[nn.Module] = []
+            for i, (w, b) in enumerate(layers):
+                lin = nn.Linear(w.shape[1], w.shape[0])
+                with torch.no_grad():
+                    lin.weight.copy_(w)
+                    lin.bias.copy_(b)
+                mods += [lin] + ([nn.ReLU()] if i < len(layers) - 1 else [])
+            nets.append(nn.Sequential(*mods))
+        self.q1_net, self.q2_net = nets
 
     def forward(self, obs, act):
-        x = torch.cat((obs, act), 1)
-        x = x.expand(2, *x.shape)
-        last = len(self.w) - 1
-        for i in range(last):
-            x = torch.baddbmm(self.b[i], x, self.w[i]).relu_()
-        q = torch.baddbmm(self.b[last], x, self.w[last])
-        return q[0], q[1]
+        sa = torch.cat((obs, act), 1)
+        return self.q1_net(sa), self.q2_net(sa)
 
     def q1(self, obs, act):
-        x = torch.cat((obs, act), 1)
-        last = len(self.w) - 1
-        for i in range(last):
-            x = torch.addmm(self.b[i][0], x, self.w[i][0]).relu_()
-        return torch.addmm(self.b[last][0], x, self.w[last][0])
+        return self.q1_net(torch.cat((obs, act), 1))
 
 
-class EnsembleTD3(_Rewired):
+class TwoNetworkTD3(_Rewired):
     def __init__(self, *a, **k):
         super().__init__(*a, **k)
-        self.critic = EnsembleCritic(self.critic)
+        self.critic = TwoNetworkCritic(self.critic)
         self._rewire()
 
 
@@ -104,8 +104,8 @@ class InplaceReluTD3(TD3):
                     m.inplace = True
 
 
-class ManualTD3(TD3):
-    """The project's update with the backward passes written out (no autograd graph)."""
+class ManualTD3(TwoNetworkTD3):
+    """The two-network update with the backward passes written out (no autograd graph)."""
 
     def __init__(self, *a, **k):
         super().__init__(*a, **k)
@@ -211,7 +211,7 @@ class CompiledTD3(TD3):
         return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss}
 
 
-OPTIONS = {"ensemble": EnsembleTD3, "manual": ManualTD3, "compiled": CompiledTD3, "inplace_relu": InplaceReluTD3}
+OPTIONS = {"two_networks": TwoNetworkTD3, "manual": ManualTD3, "compiled": CompiledTD3, "inplace_relu": InplaceReluTD3}
 
 
 def _flat(agent: TD3) -> torch.Tensor:

@@ -9,13 +9,20 @@ import pytest
 import torch
 import torch.nn as nn
 
-from serl_ros.core.td3 import TD3, Actor, Critic, TD3Config, make_actor
+from serl_ros.core.td3 import TD3, Actor, Critic, TD3Config, make_actor, make_critic, mlp
 
 
 def _set_linear(lin: nn.Linear, w, b) -> None:
     with torch.no_grad():
         lin.weight.copy_(torch.tensor(w, dtype=torch.float32))
         lin.bias.copy_(torch.tensor(b, dtype=torch.float32))
+
+
+def _set_twin(critic: Critic, q: int, layer: int, w, b) -> None:
+    """Layer `layer` of critic network q (0: Q1, 1: Q2) to weight w (d_out, d_in) and bias b, as nn.Linear holds them."""
+    with torch.no_grad():
+        critic.weights[layer][q].copy_(torch.tensor(w, dtype=torch.float32).t())
+        critic.biases[layer][q, 0].copy_(torch.tensor(b, dtype=torch.float32))
 
 
 def _hand_agent(**cfg) -> TD3:
@@ -26,10 +33,10 @@ def _hand_agent(**cfg) -> TD3:
         _set_linear(actor.net[0], [[0.0]], [0.0])
         _set_linear(actor.net[2], [[0.0]], [0.0])
     for critic in (agent.critic, agent.critic_target):
-        _set_linear(critic.q1_net[0], [[1.0, 1.0]], [0.0])
-        _set_linear(critic.q1_net[2], [[1.0]], [0.0])
-        _set_linear(critic.q2_net[0], [[1.0, 1.0]], [0.0])
-        _set_linear(critic.q2_net[2], [[2.0]], [0.0])
+        _set_twin(critic, 0, 0, [[1.0, 1.0]], [0.0])
+        _set_twin(critic, 0, 1, [[1.0]], [0.0])
+        _set_twin(critic, 1, 0, [[1.0, 1.0]], [0.0])
+        _set_twin(critic, 1, 1, [[2.0]], [0.0])
     return agent
 
 
@@ -52,10 +59,11 @@ def test_target_by_hand_and_done_stops_bootstrapping():
     assert float(out["critic_loss"]) == pytest.approx(2 * 0.5 ** 2, abs=1e-6)  # y = r, whatever s' is
 
 
-def _numpy_mlp(seq: nn.Sequential, x: np.ndarray) -> np.ndarray:
-    layers = [m for m in seq if isinstance(m, nn.Linear)]
-    for i, lin in enumerate(layers):
-        x = x @ lin.weight.detach().double().numpy().T + lin.bias.detach().double().numpy()
+def _numpy_mlp(net, x: np.ndarray) -> np.ndarray:
+    """An MLP in float64 numpy: `net` is an nn.Sequential or a list of (weight (d_out, d_in), bias) pairs."""
+    layers = [(m.weight, m.bias) for m in net if isinstance(m, nn.Linear)] if isinstance(net, nn.Sequential) else net
+    for i, (w, b) in enumerate(layers):
+        x = x @ w.detach().double().numpy().T + b.detach().double().numpy()
         if i < len(layers) - 1:
             x = np.maximum(x, 0.0)
     return x
@@ -82,10 +90,10 @@ def test_target_with_smoothing_noise_matches_independent_numpy():
     a2 = np.clip(1.5 * np.tanh(_numpy_mlp(agent.actor_target.net, s2)) + noise, -1.5, 1.5)
     assert (np.abs(a2) == 1.5).any() and (np.abs(noise) == 0.75).any()  # both clips were exercised
     sa2 = np.concatenate([s2, a2], 1)
-    q_next = np.minimum(_numpy_mlp(agent.critic_target.q1_net, sa2), _numpy_mlp(agent.critic_target.q2_net, sa2))[:, 0]
+    q_next = np.minimum(_numpy_mlp(agent.critic_target.layers(0), sa2), _numpy_mlp(agent.critic_target.layers(1), sa2))[:, 0]
     y = r + 0.99 * (1 - d) * q_next
     sa = np.concatenate([o, a], 1)
-    q1, q2 = _numpy_mlp(agent.critic.q1_net, sa)[:, 0], _numpy_mlp(agent.critic.q2_net, sa)[:, 0]
+    q1, q2 = _numpy_mlp(agent.critic.layers(0), sa)[:, 0], _numpy_mlp(agent.critic.layers(1), sa)[:, 0]
     expected = np.mean((q1 - y) ** 2) + np.mean((q2 - y) ** 2)
 
     out = agent.update(obs, act, rew, nxt, done)
@@ -199,7 +207,69 @@ def test_shapes_and_actor_layout():
     critic = Critic(11, 3, (256, 256))
     q1, q2 = critic(torch.randn(5, 11), torch.randn(5, 3))
     assert q1.shape == (5, 1) and q2.shape == (5, 1)
-    assert torch.equal(critic.q1(torch.ones(2, 11), torch.ones(2, 3)), critic(torch.ones(2, 11), torch.ones(2, 3))[0])
+    o, a = torch.randn(4, 11), torch.randn(4, 3)
+    assert torch.allclose(critic.q1(o, a), critic(o, a)[0], rtol=1e-5, atol=1e-6)
+    sa = torch.cat((o, a), 1).double().numpy()
+    for q in (0, 1):  # each ensemble member is the MLP its layers() describe
+        assert np.allclose(critic(o, a)[q].detach().numpy(), _numpy_mlp(critic.layers(q), sa), rtol=1e-5, atol=1e-5)
+
+
+def test_the_ensemble_critic_starts_as_two_default_mlps_drawn_from_the_seed():
+    # the same initial weights as the two-network critic of earlier versions: Q1's MLP drawn first, then Q2's
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(5)
+        nets = [mlp(7, 1, (8, 8)), mlp(7, 1, (8, 8))]
+    critic = make_critic(4, 3, (8, 8), seed=5)
+    for q, net in enumerate(nets):
+        lins = [m for m in net if isinstance(m, nn.Linear)]
+        for (w, b), lin in zip(critic.layers(q), lins):
+            assert torch.equal(w, lin.weight) and torch.equal(b, lin.bias)
+
+
+def _twin_layout(agent: TD3) -> dict:
+    """`agent`'s state in the two-network critic layout of checkpoints before 2026-12-17 (q1_net.<k>.weight ...,
+    the critic's Adam moments per network and layer in that order), written out here independently."""
+    d = agent.state_dict()
+    n = len(agent.critic.weights)
+    for key, critic in (("critic", agent.critic), ("critic_target", agent.critic_target)):
+        d[key] = {f"q{q + 1}_net.{2 * i}.{kind}": (w if kind == "weight" else b).detach().clone()
+                  for q in (0, 1) for i, (w, b) in enumerate(critic.layers(q)) for kind in ("weight", "bias")}
+    st = d["critic_opt"]["state"]  # ensemble order: weights.0 .. weights.n-1, biases.0 .. biases.n-1
+    old = {}
+    for q in (0, 1):
+        for i in range(n):
+            w, b = st[i], st[n + i]
+            old[q * 2 * n + 2 * i] = {"step": w["step"].clone(), "exp_avg": w["exp_avg"][q].t().clone(),
+                                      "exp_avg_sq": w["exp_avg_sq"][q].t().clone()}
+            old[q * 2 * n + 2 * i + 1] = {"step": b["step"].clone(), "exp_avg": b["exp_avg"][q, 0].clone(),
+                                          "exp_avg_sq": b["exp_avg_sq"][q, 0].clone()}
+    group = dict(d["critic_opt"]["param_groups"][0], params=list(range(4 * n)))
+    d["critic_opt"] = {"state": old, "param_groups": [group]}
+    return d
+
+
+def test_a_checkpoint_of_the_two_network_critic_loads_and_continues_the_same():
+    cfg = TD3Config(hidden=(8, 8))
+    a = TD3(3, 2, 1.0, cfg, seed=3)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        a.update(*_batch(g))
+    old = _twin_layout(a)
+    assert "q1_net.4.bias" in old["critic"] and len(old["critic_opt"]["state"]) == 12
+    b = TD3(3, 2, 1.0, cfg, seed=99)
+    b.load_state_dict(old)
+    for name in ("critic", "critic_target"):
+        assert _same(_params(getattr(a, name)), _params(getattr(b, name))), name
+    for sa, sb in zip(a.critic_opt.state, b.critic_opt.state):  # the same Adam moments and steps
+        assert all(torch.equal(sa[k], sb[k]) for k in ("step", "exp_avg", "exp_avg_sq"))
+    batch = _batch(g)
+    assert torch.equal(a.update(*batch)["critic_loss"], b.update(*batch)["critic_loss"])
+    for p, q in zip(_params(a.critic), _params(b.critic)):  # the fused kernel on new tensors: rounding may differ
+        assert torch.allclose(p, q, rtol=0, atol=1e-8)
+    fresh = TD3(3, 2, 1.0, cfg, seed=99)  # an update from moments of zero would not be that close
+    fresh.load_state_dict({**old, "critic_opt": {"state": {}, "param_groups": old["critic_opt"]["param_groups"]}})
+    fresh.update(*batch)
+    assert not torch.allclose(_params(fresh.critic)[0], _params(b.critic)[0], rtol=0, atol=1e-6)
 
 
 def test_update_rejects_column_rewards():

@@ -12,10 +12,12 @@ One update (``TD3.update``), with d = terminated (time-limit truncation is store
     every ``policy_delay``-th update:  actor loss = -mean Q1(s, mu(s));
         theta' <- tau * theta + (1 - tau) * theta'  for actor and critics.
 
-Speed (see docs / PERF_NOTES): fused Adam (torch's kernel through core/adam.py; measured on this CPU: 83 us
-vs 253 us per critic step for foreach), ``zero_grad(set_to_none=True)``, soft updates with one
-``torch._foreach_lerp_`` call, the actor loss back-propagated only into the actor's parameters
-(``backward(inputs=...)`` skips the critic's weight gradients), no ``.item()`` in the update.
+Speed (see docs/results.md, "The learner near the machine's limit"): the twin critics as one stacked
+ensemble (one batched product per layer for Q1 and Q2, and for their targets), fused Adam (torch's kernel
+through core/adam.py; measured on an earlier CPU: 83 us vs 253 us per critic step for foreach),
+``zero_grad(set_to_none=True)``, soft updates with one ``torch._foreach_lerp_`` call, the actor loss
+back-propagated only into the actor's parameters (``backward(inputs=...)`` skips the critic's weight
+gradients), no ``.item()`` in the update.
 
 All randomness is explicit: network initialisation from a seed (global RNG untouched) and target
 smoothing noise from the agent's own ``torch.Generator``. This module never imports rclpy.
@@ -85,21 +87,80 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Twin critics Q1, Q2: (obs (B, obs_dim), act (B, act_dim)) -> (q1 (B, 1), q2 (B, 1))."""
+    """Twin critics Q1, Q2: (obs (B, obs_dim), act (B, act_dim)) -> (q1 (B, 1), q2 (B, 1)).
+
+    The two networks are one stacked ensemble: layer i holds ``weights[i]`` (2, d_in, d_out) and ``biases[i]``
+    (2, 1, d_out), index 0 for Q1 and 1 for Q2, and both are evaluated with one ``torch.baddbmm`` per layer
+    (on 2 threads each product runs on a core of its own; benchmarks/bench_td3_options.py measured 1.1-1.2x
+    the update of two separate networks at 2 threads, the same at one). ``q1`` evaluates Q1's slice only.
+    Initialised as two PyTorch-default MLPs (Linear, ReLU, ..., Linear) would be, Q1's drawn first, so a seed
+    gives the weights the two-network critic of earlier versions had; ``layers(q)`` gives network q's
+    (weight (d_out, d_in), bias) pairs as nn.Linear would hold them.
+    """
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int] = (256, 256)):
         super().__init__()
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
-        self.q1_net = mlp(self.obs_dim + self.act_dim, 1, tuple(hidden))
-        self.q2_net = mlp(self.obs_dim + self.act_dim, 1, tuple(hidden))
+        nets = [mlp(self.obs_dim + self.act_dim, 1, tuple(hidden)) for _ in range(2)]
+        pairs = list(zip(*([m for m in net if isinstance(m, nn.Linear)] for net in nets)))
+        self.weights = nn.ParameterList(
+            [nn.Parameter(torch.stack([a.weight.detach().t(), b.weight.detach().t()]).contiguous()) for a, b in pairs])
+        self.biases = nn.ParameterList(
+            [nn.Parameter(torch.stack([a.bias.detach(), b.bias.detach()]).unsqueeze(1).contiguous()) for a, b in pairs])
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         sa = torch.cat((obs, act), dim=1)
-        return self.q1_net(sa), self.q2_net(sa)
+        x = sa.expand(2, *sa.shape)
+        last = len(self.weights) - 1
+        for i in range(last):
+            x = torch.baddbmm(self.biases[i], x, self.weights[i]).relu_()
+        q = torch.baddbmm(self.biases[last], x, self.weights[last])
+        return q[0], q[1]
 
     def q1(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """Q1 only (the actor loss and GO use it)."""
-        return self.q1_net(torch.cat((obs, act), dim=1))
+        x = torch.cat((obs, act), dim=1)
+        last = len(self.weights) - 1
+        for i in range(last):
+            x = torch.addmm(self.biases[i][0], x, self.weights[i][0]).relu_()
+        return torch.addmm(self.biases[last][0], x, self.weights[last][0])
+
+    def layers(self, q: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Network q's (0: Q1, 1: Q2) layers as (weight (d_out, d_in), bias (d_out,)) views of the ensemble."""
+        return [(w[q].t(), b[q, 0]) for w, b in zip(self.weights, self.biases)]
+
+
+def _twin_to_ensemble(d: dict, n_layers: int) -> dict:
+    """A critic state_dict of the two-network layout (``q1_net.<k>.weight`` ..., before 2026-12-17) in the
+    ensemble's (``weights.<i>``, ``biases.<i>``)."""
+    out = {}
+    for i in range(n_layers):
+        k = 2 * i  # nn.Sequential index of the i-th Linear (Linear, ReLU, Linear, ...)
+        out[f"weights.{i}"] = torch.stack([d[f"q1_net.{k}.weight"].t(), d[f"q2_net.{k}.weight"].t()]).contiguous()
+        out[f"biases.{i}"] = torch.stack([d[f"q1_net.{k}.bias"], d[f"q2_net.{k}.bias"]]).unsqueeze(1).contiguous()
+    return out
+
+
+def _twin_opt_to_ensemble(d: dict, n_layers: int) -> dict:
+    """The critic's Adam state of the two-network layout (12 parameters for 256-256: Q1's weight, bias, ...
+    then Q2's) in the ensemble's parameter order (weights.0 .. weights.n-1, biases.0 .. biases.n-1)."""
+    (group,) = d["param_groups"]
+    old = d["state"]
+    n_old = 4 * n_layers
+    if set(int(k) for k in old) - set(range(n_old)):
+        raise ValueError(f"critic optimizer state: {len(group['params'])} parameters, expected {n_old} of the two-network critic")
+    new_state = {}
+    for new_i, (kind, i) in enumerate([("w", i) for i in range(n_layers)] + [("b", i) for i in range(n_layers)]):
+        a, b = 2 * i + (kind == "b"), 2 * n_layers + 2 * i + (kind == "b")
+        if a not in old and b not in old:
+            continue
+        sa, sb = old[a], old[b]
+        conv = {}
+        for m in ("exp_avg", "exp_avg_sq"):
+            conv[m] = (torch.stack([sa[m].t(), sb[m].t()]) if kind == "w" else torch.stack([sa[m], sb[m]]).unsqueeze(1)).contiguous()
+        conv["step"] = sa["step"]
+        new_state[new_i] = conv
+    return {"state": new_state, "param_groups": [{**group, "params": list(range(2 * n_layers))}]}
 
 
 def _seeded(seed: int, build):
@@ -250,12 +311,17 @@ class TD3:
         if mine != theirs:
             raise ValueError(f"TD3 state (obs_dim, act_dim, hidden) = {theirs} does not match this agent's {mine}")
         # In-place loads keep the parameter objects, so the cached lists and optimizers stay valid.
+        critic, critic_target, critic_opt = d["critic"], d["critic_target"], d["critic_opt"]
+        if "q1_net.0.weight" in critic:  # a checkpoint of the two-network critic: the same numbers, restacked
+            n = len(self.critic.weights)
+            critic, critic_target = _twin_to_ensemble(critic, n), _twin_to_ensemble(critic_target, n)
+            critic_opt = _twin_opt_to_ensemble(critic_opt, n)
         self.actor.load_state_dict(d["actor"])
         self.actor_target.load_state_dict(d["actor_target"])
-        self.critic.load_state_dict(d["critic"])
-        self.critic_target.load_state_dict(d["critic_target"])
+        self.critic.load_state_dict(critic)
+        self.critic_target.load_state_dict(critic_target)
         self.actor_opt.load_state_dict(d["actor_opt"])
-        self.critic_opt.load_state_dict(d["critic_opt"])
+        self.critic_opt.load_state_dict(critic_opt)
         self.total_updates = int(d["total_updates"])
         try:
             self.generator.set_state(d["generator"].cpu())
