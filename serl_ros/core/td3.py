@@ -91,8 +91,9 @@ class Critic(nn.Module):
 
     The two networks are one stacked ensemble: layer i holds ``weights[i]`` (2, d_in, d_out) and ``biases[i]``
     (2, 1, d_out), index 0 for Q1 and 1 for Q2, and both are evaluated with one ``torch.baddbmm`` per layer
-    (on 2 threads each product runs on a core of its own; benchmarks/bench_td3_options.py measured 1.1-1.2x
-    the update of two separate networks at 2 threads, the same at one). ``q1`` evaluates Q1's slice only.
+    (on 2 threads each product runs on a core of its own; benchmarks/bench_td3_options.py measured +4 to
+    +19 % on the update of two separate networks at 2 threads, -6 to +7 % at one). ``q1`` evaluates Q1's
+    slice only.
     Initialised as two PyTorch-default MLPs (Linear, ReLU, ..., Linear) would be, Q1's drawn first, so a seed
     gives the weights the two-network critic of earlier versions had; ``layers(q)`` gives network q's
     (weight (d_out, d_in), bias) pairs as nn.Linear would hold them.
