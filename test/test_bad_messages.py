@@ -591,10 +591,12 @@ def bad_run(tmp_path_factory):
             sent_on[topic] += 1
             if SCHEMAS[topic].qos.history == "keep_last":
                 # rl_actor keeps only the newest message (depth 1, writer and reader): a burst would lose all
-                # but the last before the node takes them. Send the next once the receivers logged the drop.
+                # but the last before the node takes them. Send the next once the receivers logged the drop
+                # (a generous deadline: the full suite on 2 cores once took longer than 3 s for one, and the
+                # next message then replaced the unread one; every expected drop comes, so it costs nothing).
                 n = sent_on[topic]
                 inj.spin_until(lambda: all(logged_drops(run_dir, node, topic, ns) >= n for node in subscribers(topic)),
-                               3.0, 0.005)  # fmt: skip
+                               30.0, 0.005)  # fmt: skip
 
         for topic in MALFORMED_TOPICS:
             for case, (build, _) in cases(topic).items():
