@@ -158,12 +158,18 @@ def test_soft_update_is_tau_theta_plus_one_minus_tau_target():
     assert all(not p.requires_grad for p in agent.critic_target.parameters())
 
 
-def test_state_dict_round_trip_then_identical_updates():
+def _trained(updates: int = 3):
+    """(cfg, an obs-3 act-2 TD3 of seed 3 after `updates` updates, the batch generator that fed them)."""
     cfg = TD3Config(hidden=(8, 8))
-    a = TD3(3, 2, 1.0, cfg, seed=3)
+    agent = TD3(3, 2, 1.0, cfg, seed=3)
     g = torch.Generator().manual_seed(0)
-    for _ in range(3):
-        a.update(*_batch(g))
+    for _ in range(updates):
+        agent.update(*_batch(g))
+    return cfg, agent, g
+
+
+def test_state_dict_round_trip_then_identical_updates():
+    cfg, a, g = _trained()
     buf = io.BytesIO()
     torch.save(a.state_dict(), buf)
     buf.seek(0)
@@ -249,11 +255,7 @@ def _twin_layout(agent: TD3) -> dict:
 
 
 def test_a_checkpoint_of_the_two_network_critic_loads_and_continues_the_same():
-    cfg = TD3Config(hidden=(8, 8))
-    a = TD3(3, 2, 1.0, cfg, seed=3)
-    g = torch.Generator().manual_seed(0)
-    for _ in range(3):
-        a.update(*_batch(g))
+    cfg, a, g = _trained()
     old = _twin_layout(a)
     assert "q1_net.4.bias" in old["critic"] and len(old["critic_opt"]["state"]) == 12
     b = TD3(3, 2, 1.0, cfg, seed=99)

@@ -103,11 +103,11 @@ class Critic(nn.Module):
         super().__init__()
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         nets = [mlp(self.obs_dim + self.act_dim, 1, tuple(hidden)) for _ in range(2)]
-        pairs = list(zip(*([m for m in net if isinstance(m, nn.Linear)] for net in nets)))
-        self.weights = nn.ParameterList(
-            [nn.Parameter(torch.stack([a.weight.detach().t(), b.weight.detach().t()]).contiguous()) for a, b in pairs])
-        self.biases = nn.ParameterList(
-            [nn.Parameter(torch.stack([a.bias.detach(), b.bias.detach()]).unsqueeze(1).contiguous()) for a, b in pairs])
+        twin = {f"q{q + 1}_net.{k}": v.detach() for q, net in enumerate(nets) for k, v in net.state_dict().items()}
+        n = len(hidden) + 1
+        stacked = _twin_to_ensemble(twin, n)
+        self.weights = nn.ParameterList([nn.Parameter(stacked[f"weights.{i}"]) for i in range(n)])
+        self.biases = nn.ParameterList([nn.Parameter(stacked[f"biases.{i}"]) for i in range(n)])
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         sa = torch.cat((obs, act), dim=1)
@@ -131,14 +131,24 @@ class Critic(nn.Module):
         return [(w[q].t(), b[q, 0]) for w, b in zip(self.weights, self.biases)]
 
 
+def _stack_weight(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
+    """Two nn.Linear-shaped (d_out, d_in) tensors (weights, or their Adam moments) as the ensemble's (2, d_in, d_out)."""
+    return torch.stack([q1.t(), q2.t()]).contiguous()
+
+
+def _stack_bias(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
+    """Two (d_out,) tensors (biases, or their Adam moments) as the ensemble's (2, 1, d_out)."""
+    return torch.stack([q1, q2]).unsqueeze(1).contiguous()
+
+
 def _twin_to_ensemble(d: dict, n_layers: int) -> dict:
     """A critic state_dict of the two-network layout (``q1_net.<k>.weight`` ..., before 2026-12-17) in the
     ensemble's (``weights.<i>``, ``biases.<i>``)."""
     out = {}
     for i in range(n_layers):
         k = 2 * i  # nn.Sequential index of the i-th Linear (Linear, ReLU, Linear, ...)
-        out[f"weights.{i}"] = torch.stack([d[f"q1_net.{k}.weight"].t(), d[f"q2_net.{k}.weight"].t()]).contiguous()
-        out[f"biases.{i}"] = torch.stack([d[f"q1_net.{k}.bias"], d[f"q2_net.{k}.bias"]]).unsqueeze(1).contiguous()
+        out[f"weights.{i}"] = _stack_weight(d[f"q1_net.{k}.weight"], d[f"q2_net.{k}.weight"])
+        out[f"biases.{i}"] = _stack_bias(d[f"q1_net.{k}.bias"], d[f"q2_net.{k}.bias"])
     return out
 
 
@@ -148,19 +158,17 @@ def _twin_opt_to_ensemble(d: dict, n_layers: int) -> dict:
     (group,) = d["param_groups"]
     old = d["state"]
     n_old = 4 * n_layers
-    if set(int(k) for k in old) - set(range(n_old)):
+    if len(group["params"]) != n_old or set(int(k) for k in old) - set(range(n_old)):
         raise ValueError(f"critic optimizer state: {len(group['params'])} parameters, expected {n_old} of the two-network critic")
     new_state = {}
-    for new_i, (kind, i) in enumerate([("w", i) for i in range(n_layers)] + [("b", i) for i in range(n_layers)]):
-        a, b = 2 * i + (kind == "b"), 2 * n_layers + 2 * i + (kind == "b")
-        if a not in old and b not in old:
+    for new_i, (stack, i) in enumerate([(_stack_weight, i) for i in range(n_layers)] + [(_stack_bias, i) for i in range(n_layers)]):
+        a = 2 * i + (stack is _stack_bias)  # Q1's parameter; Q2's is 2 * n_layers further on
+        sa, sb = old.get(a), old.get(a + 2 * n_layers)
+        if sa is None or sb is None:
+            if sa is not sb:
+                raise ValueError(f"critic optimizer state: parameter {a} or {a + 2 * n_layers} has moments, the other none")
             continue
-        sa, sb = old[a], old[b]
-        conv = {}
-        for m in ("exp_avg", "exp_avg_sq"):
-            conv[m] = (torch.stack([sa[m].t(), sb[m].t()]) if kind == "w" else torch.stack([sa[m], sb[m]]).unsqueeze(1)).contiguous()
-        conv["step"] = sa["step"]
-        new_state[new_i] = conv
+        new_state[new_i] = {"step": sa["step"], **{m: stack(sa[m], sb[m]) for m in ("exp_avg", "exp_avg_sq")}}
     return {"state": new_state, "param_groups": [{**group, "params": list(range(2 * n_layers))}]}
 
 
