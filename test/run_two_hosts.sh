@@ -12,6 +12,9 @@
 # With CUT_AFTER_ROWS=N (and CUT_SECONDS, default 60) the remote machine is cut off: once N generations are
 # in metrics.csv the run is asked to pause (after the generation in progress), the link goes down at once,
 # mid-generation, comes back CUT_SECONDS later, and 10 s after that the run is resumed.
+# With LEASE_SECONDS=S both sides announce a DDS participant lease of S seconds (Fast DDS's default is 20 s):
+# with S longer than the cut, neither side drops the other while the link is down, so what the remote worker
+# published during the cut (reliable, keep-all) is delivered when the link comes back.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 params="$(realpath "$1")"; run_dir="$(realpath -m "$2")"
@@ -44,12 +47,17 @@ profile() {  # profile NAME ADDRESS: UDP only, on ADDRESS and loopback
   <participant profile_name="serl_$1" is_default_profile="true">
     <rtps>
       <userTransports><transport_id>udp_$1</transport_id></userTransports>
-      <useBuiltinTransports>false</useBuiltinTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>$lease
     </rtps>
   </participant>
 </profiles>
 EOF
 }
+lease=""
+if [[ -n "${LEASE_SECONDS:-}" ]]; then
+  lease="
+      <builtin><discovery_config><leaseDuration><sec>$LEASE_SECONDS</sec></leaseDuration></discovery_config></builtin>"
+fi
 profile here "$here_ip"; profile there "$there_ip"
 # the run's key: the coordinator (and its children) and the remote worker know it; its run directory keeps it
 export SERL_ROS_RUN_KEY="$(python -c 'import secrets; print(secrets.token_hex(32))')"

@@ -396,9 +396,9 @@ def test_a_worker_host_cut_off_for_a_minute_changes_nothing(tmp_path):
     """test/run_two_hosts.sh: a rollout worker on "another machine" (its own network namespace, UDP only); after
     the first generation its link goes down, mid-generation (jobs in its hands), for 60 s (the run is asked to
     pause, so it is still there when the link comes back). Its jobs run on the local worker, the run ends equal
-    to serl-train, and what the cut-off worker sends once the link is back changes nothing (after a minute Fast
-    DDS has dropped the peer, and nothing it sent during the cut arrives; a late result that does arrive is
-    ignored and counted: test_node_system.py::test_silent_node_is_reported_and_a_late_duplicate_is_ignored)."""
+    to serl-train, and the results the cut-off worker sent during the cut, delivered once the link is back, are
+    ignored and counted. Both sides announce a DDS lease of 180 s (LEASE_SECONDS): with Fast DDS's default of
+    20 s each side drops the other during the cut, and nothing sent in it arrives at all."""
 
     # HalfCheetah's episodes never end early: 1,000-step jobs, so the remote worker has jobs in hand at the cut
     params = params_file(tmp_path / "params.yaml", env_id="HalfCheetah-v5", max_episode_steps=1000, total_frames=30000,
@@ -409,7 +409,7 @@ def test_a_worker_host_cut_off_for_a_minute_changes_nothing(tmp_path):
                        tmp_path / "ref.out")
     run = tmp_path / "run"
     proc = launch(["bash", str(Path(__file__).parent / "run_two_hosts.sh"), str(params), str(run)], tmp_path / "two_hosts.out",
-                  {**os.environ, "CUT_AFTER_ROWS": "1", "CUT_SECONDS": "60"})
+                  {**os.environ, "CUT_AFTER_ROWS": "1", "CUT_SECONDS": "60", "LEASE_SECONDS": "180"})
     try:
         out = finish(proc, timeout=480)
         ref_out = finish(reference, timeout=300)
@@ -424,4 +424,6 @@ def test_a_worker_host_cut_off_for_a_minute_changes_nothing(tmp_path):
     assert "rollout worker rollout_worker_remote lost" in evo  # its jobs went to the local worker
     late = [ln for ln in evo.splitlines() if "ignored a late result" in ln and "rollout_worker_remote" in ln]
     print(f"late results of the cut-off worker after the link came back: {len(late)}")
+    # the DDS lease (180 s) outlasts the cut: what the worker sent during it arrives once the link is back
+    assert late, "no late result of the cut-off worker arrived after the link came back"
     assert "Traceback" not in evo
