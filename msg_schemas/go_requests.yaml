@@ -2,7 +2,7 @@ name: go_requests
 kind: topic
 topic: go_requests
 type: std_msgs/msg/Float32MultiArray
-version: 1
+version: 2
 encoding: multiarray_json_header
 max_bytes: 67108864
 qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
@@ -10,19 +10,21 @@ publishers: [evolution]
 subscribers: [learner]
 description: >-
   Asks the learner to apply the gradient optimization operator (GO) to one individual with its critic;
-  answered on go_results with the same request_id.
+  answered on go_results with the same request_id. The `group` requests of one generation are applied
+  together (one ensemble, in `position` order), as serl-train applies them, so the learner answers once all
+  of them have arrived.
 message:
   $schema: http://json-schema.org/draft-04/schema#
   title: 'go_requests: the JSON header in layout.dim[0].label'
   type: object
   additionalProperties: false
-  required: [schema, v, request_id, generation, index]
+  required: [schema, v, request_id, generation, index, group, position]
   properties:
     schema:
       enum: [go_requests]
       description: the contract's name
     v:
-      enum: [1]
+      enum: [2]
       description: the contract's version
     run:
       type: string
@@ -48,6 +50,16 @@ message:
       type: integer
       minimum: 0
       description: the individual's index in the population
+    group:
+      type: integer
+      minimum: 1
+      maximum: 1000
+      description: how many individuals this generation's GO applies to (requests that go together)
+    position:
+      type: integer
+      minimum: 0
+      maximum: 999
+      description: this request's place in its group (below `group`); the order the operator takes them in
 segments:
   params:
     rows: 1

@@ -145,7 +145,7 @@ g = torch.Generator().manual_seed(0)
 for _ in range(4):
     b = rb.sample(8, g)
     td3.update(b.obs, b.act, b.rew, b.next_obs, b.done)
-gradient_optimize(td3.actor, td3.critic, lambda n: rb.sample(n, g).obs, steps=2, lr=1e-3, batch=8)
+gradient_optimize([td3.actor], td3.critic, lambda n: rb.sample(n, g).obs, steps=2, lr=1e-3, batch=8)
 sel = PPOSelector(PPOConfig(), seed=3)
 rng = np.random.default_rng(3)
 for t in range(12):

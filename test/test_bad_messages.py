@@ -126,7 +126,7 @@ def valid_fields(topic: str) -> tuple[dict, dict | None]:
                   "worker": WORKER, "seed": 3, "seed_generation": 0}, params),
         "rollouts": _trajectory("foreign-rollout-1", WORKER),
         "kept": _trajectory("foreign-kept-1", "experience_filter"),
-        "go_requests": ({"request_id": "foreign-go-1", "generation": 0, "index": 0}, params),
+        "go_requests": ({"request_id": "foreign-go-1", "generation": 0, "index": 0, "group": 1, "position": 0}, params),
         "distil_requests": ({"request_id": "foreign-distil-1", "generation": 0, "index": 0},
                             {"better": params["params"], "worse": params["params"],
                              "states": np.zeros((4, SHAPES.obs_dim), np.float32)}),

@@ -128,8 +128,8 @@ def test_every_schema_file_loads():
     stems = {p.stem for p in SCHEMA_DIR.glob("*.yaml")}
     assert set(SCHEMAS) == stems == EXPECTED_TOPICS | EXPECTED_SERVICES
     for name, schema in SCHEMAS.items():
-        # jobs v2: per-worker topics; control v2: expect_rl and ids; rl_actor v2: the attempt
-        assert schema.name == name and schema.version == (2 if name in ("jobs", "control", "rl_actor") else 1)
+        # jobs v2: per-worker topics; control v2: expect_rl and ids; rl_actor v2: the attempt; go_requests v2: groups
+        assert schema.name == name and schema.version == (2 if name in ("jobs", "control", "rl_actor", "go_requests") else 1)
         assert schema.kind == ("service" if name.startswith("srv_") else "topic")
         assert schema.description and all(f.get("description") for f in schema.fields.values())
 

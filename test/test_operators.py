@@ -115,9 +115,54 @@ def test_gradient_operator_raises_q_and_leaves_critic_alone():
     g = torch.Generator().manual_seed(0)
     fixed = torch.randn(64, 4, generator=g)
     q0 = critic.q1(fixed, actor(fixed)).mean().item()
-    gradient_optimize(actor, critic, lambda n: fixed[:n], steps=50, lr=1e-2, batch=64)
+    (q_last,) = gradient_optimize([actor], critic, lambda n: fixed[:n], steps=50, lr=1e-2, batch=64)
     q1 = critic.q1(fixed, actor(fixed)).mean().item()
-    assert q1 > q0 + 1e-3
+    assert q1 > q0 + 1e-3 and q0 < q_last < q1 + 1e-6  # the returned mean Q1 is the last step's (before it)
     for b, p in zip(before, critic.parameters()):
-        assert torch.equal(b, p) and p.requires_grad
-    assert math.isnan(gradient_optimize(actor, critic, lambda n: fixed[:n], steps=0, lr=1e-2, batch=8))
+        assert torch.equal(b, p) and p.requires_grad and p.grad is None
+    assert all(math.isnan(q) for q in gradient_optimize([actor], critic, lambda n: fixed[:n], steps=0, lr=1e-2, batch=8))
+
+
+def test_gradient_operator_first_step_moves_every_weight_by_lr_uphill():
+    """Worked by hand: Adam's first step is θ ← θ − lr·m̂/(√v̂ + ε) with m̂ = g and v̂ = g², i.e. −lr·sign(g)
+    (to within ε/|g|). One GO step with lr = 0.01 therefore moves every actor parameter whose gradient is not
+    tiny by exactly 0.01, in the direction that raises mean Q1: Δθ = +0.01·sign(∂ mean Q1/∂θ)."""
+    actor = make_actor(3, 2, 2.0, (8,), seed=4)
+    critic = make_critic(3, 2, (8,), seed=5)
+    states = torch.randn(32, 3, generator=torch.Generator().manual_seed(6))
+    theta = parameters_to_vector(actor.parameters()).detach().clone()
+    grad = torch.autograd.grad(critic.q1(states, actor(states)).mean(), list(actor.parameters()))
+    grad = torch.cat([x.reshape(-1) for x in grad])
+    gradient_optimize([actor], critic, lambda n: states[:n], steps=1, lr=0.01, batch=32)
+    delta = parameters_to_vector(actor.parameters()).detach() - theta
+    big = grad.abs() > 1e-4  # where ε = 1e-8 is below 1e-4 of |g|
+    assert big.sum() >= 40  # of the 50 parameters (3·8 + 8 + 8·2 + 2)
+    torch.testing.assert_close(delta[big], 0.01 * grad[big].sign(), rtol=0, atol=1e-6)
+
+
+def test_gradient_operator_on_k_actors_at_once_is_each_on_its_own_rows():
+    """GO on K actors stacked into one ensemble: actor k takes rows k·B ... (k+1)·B − 1 of each step's draw and
+    ends where GO on it alone, fed those rows, ends (to float rounding); K = 1 draws as one actor does."""
+    critic = make_critic(5, 2, (16, 16), seed=1)
+    pool = torch.randn(500, 5, generator=torch.Generator().manual_seed(2))
+    idx = torch.randint(0, 500, (20, 3 * 8), generator=torch.Generator().manual_seed(3))
+    together = [make_actor(5, 2, 1.5, (16, 16), seed=10 + j) for j in range(3)]
+    alone = [make_actor(5, 2, 1.5, (16, 16), seed=10 + j) for j in range(3)]
+    steps = iter(idx)
+    q_together = gradient_optimize(together, critic, lambda n: pool[next(steps)], steps=20, lr=1e-2, batch=8)
+    assert len(q_together) == 3
+    for j, actor in enumerate(alone):
+        rows = iter(idx[:, j * 8:(j + 1) * 8])
+        (q,) = gradient_optimize([actor], critic, lambda n: pool[next(rows)], steps=20, lr=1e-2, batch=8)
+        assert q == pytest.approx(q_together[j], rel=1e-5)
+        for p, t in zip(actor.parameters(), together[j].parameters()):
+            torch.testing.assert_close(p, t, rtol=1e-5, atol=1e-6)
+    # the actors did move, and differently: each its own gradient
+    moved = [parameters_to_vector(a.parameters()) - parameters_to_vector(make_actor(5, 2, 1.5, (16, 16), seed=10 + j).parameters())
+             for j, a in enumerate(together)]
+    assert all(m.abs().max() > 1e-3 for m in moved) and not torch.allclose(moved[0], moved[1])
+    asked = []
+    gradient_optimize([make_actor(5, 2, 1.5, (16, 16), seed=0)], critic, lambda n: (asked.append(n), pool[:n])[1], 2, 1e-2, 8)
+    assert asked == [8, 8]
+
+

@@ -228,6 +228,17 @@ def sample_mixed(rb_rl: ReplayBuffer, rb_pop: ReplayBuffer, batch: int, m: float
     return Batch.cat(rb_rl.sample(n_rl, generator), rb_pop.sample(n_pop, generator)), n_rl
 
 
+def _union_indices(rb_rl: ReplayBuffer, rb_pop: ReplayBuffer, batch: int,
+                   generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """sample_union's draw: storage indices into RB_rl and into RB_pop (one randint over the union)."""
+    n_rl, n_pop = len(rb_rl), len(rb_pop)
+    if n_rl + n_pop == 0:
+        raise ValueError("sample_union: both buffers are empty")
+    idx = torch.randint(0, n_rl + n_pop, (batch,), generator=generator)
+    from_rl = idx < n_rl
+    return idx[from_rl], idx[~from_rl] - n_rl
+
+
 def sample_union(rb_rl: ReplayBuffer, rb_pop: ReplayBuffer, batch: int,
                  generator: torch.Generator) -> tuple[Batch, int]:
     """Uniform with replacement over RB_rl ∪ RB_pop (variants without mixed sampling).
@@ -235,15 +246,15 @@ def sample_union(rb_rl: ReplayBuffer, rb_pop: ReplayBuffer, batch: int,
     Indices are drawn in [0, n_rl + n_pop); those below n_rl address RB_rl. Either buffer may be empty.
     Returns (batch with the RB_rl part first, number from RB_rl).
     """
-    n_rl, n_pop = len(rb_rl), len(rb_pop)
-    if n_rl + n_pop == 0:
-        raise ValueError("sample_union: both buffers are empty")
-    idx = torch.randint(0, n_rl + n_pop, (batch,), generator=generator)
-    if n_pop == 0:
-        return rb_rl.gather(idx), batch
-    if n_rl == 0:
-        return rb_pop.gather(idx), 0
-    from_rl = idx < n_rl
-    b_rl = rb_rl.gather(idx[from_rl])
-    b_pop = rb_pop.gather(idx[~from_rl] - n_rl)
-    return Batch.cat(b_rl, b_pop), len(b_rl)
+    i_rl, i_pop = _union_indices(rb_rl, rb_pop, batch, generator)
+    if len(i_pop) == 0:
+        return rb_rl.gather(i_rl), batch
+    if len(i_rl) == 0:
+        return rb_pop.gather(i_pop), 0
+    return Batch.cat(rb_rl.gather(i_rl), rb_pop.gather(i_pop)), len(i_rl)
+
+
+def sample_union_obs(rb_rl: ReplayBuffer, rb_pop: ReplayBuffer, batch: int, generator: torch.Generator) -> torch.Tensor:
+    """The states of `sample_union`'s batch (the same draw, the same order), without copying the rest."""
+    i_rl, i_pop = _union_indices(rb_rl, rb_pop, batch, generator)
+    return torch.cat((rb_rl.obs[i_rl], rb_pop.obs[i_pop]))

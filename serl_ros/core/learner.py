@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch.nn.utils import parameters_to_vector
 
-from .buffers import ReplayBuffer, mixing_ratio, sample_mixed, sample_union
+from .buffers import ReplayBuffer, mixing_ratio, sample_mixed, sample_union, sample_union_obs
 from .config import Config
 from .operators import distillation_crossover, gradient_optimize
 from .rollout import JobResult, Shapes, result_from_state, result_to_state
@@ -72,7 +72,9 @@ class LearnerCore:
         self.frames_at_last_train = 0
         self.pending: dict[str, JobResult] = {}  # accepted population experience, added at the next training
         self.pending_rl: dict[str, JobResult] = {}  # the RL agent's episodes, added at the next training
-        self._go_actor = make_actor(shapes.obs_dim, shapes.act_dim, shapes.max_action, shapes.hidden, seed=0).to(self.device)
+        self._go_actors: list[torch.nn.Module] = []  # GO's ensemble members, made as needed
+        self._child = make_actor(  # pderl: a distillation child
+            shapes.obs_dim, shapes.act_dim, shapes.max_action, shapes.hidden, seed=0).to(self.device)
         self._parents: list | None = None  # pderl: the two parents of a distillation
 
     # ------------------------------------------------------------ experience
@@ -145,22 +147,19 @@ class LearnerCore:
         return TrainReport(updates, float(share), float(loss), n_rl, n_pop)
 
     # ------------------------------------------------------------ the gradient operator
-    def gradient_optimize(self, params: np.ndarray) -> np.ndarray:
-        """GO on one individual's flat parameters with the current critic; states from RB_pop ∪ RB_rl."""
-        cfg = self.cfg
-        load_flat(self._go_actor, torch.as_tensor(np.asarray(params), dtype=torch.float32, device=self.device))
-        gradient_optimize(
-            self._go_actor,
-            self.td3.critic,
-            lambda n: sample_union(self.rb_rl, self.rb_pop, n, self.go_gen)[0].obs.to(self.device),
-            cfg.go_steps,
-            cfg.go_lr,
-            cfg.go_batch,
-        )
-        return parameters_to_vector(self._go_actor.parameters()).detach().cpu().numpy().astype(np.float32)
-
     def gradient_optimize_many(self, requests: list[tuple[int, np.ndarray]]) -> list[np.ndarray]:
-        return [self.gradient_optimize(p) for _, p in requests]
+        """GO on the individuals `(index, flat parameters)` of one generation, all at once (one ensemble, core/
+        operators.py), with the current critic; states from RB_pop ∪ RB_rl. Their new flat parameters, in order."""
+        cfg, s, dev = self.cfg, self.shapes, self.device
+        while len(self._go_actors) < len(requests):
+            self._go_actors.append(make_actor(s.obs_dim, s.act_dim, s.max_action, s.hidden, seed=0).to(dev))
+        actors = self._go_actors[:len(requests)]
+        for actor, (_, p) in zip(actors, requests):
+            load_flat(actor, torch.as_tensor(np.asarray(p), dtype=torch.float32, device=dev))
+        gradient_optimize(actors, self.td3.critic,
+                          lambda n: sample_union_obs(self.rb_rl, self.rb_pop, n, self.go_gen).to(dev),
+                          cfg.go_steps, cfg.go_lr, cfg.go_batch)
+        return [parameters_to_vector(a.parameters()).detach().cpu().numpy().astype(np.float32) for a in actors]
 
     # ------------------------------------------------------------ PDERL's distillation crossover
     def distill(self, better: np.ndarray, worse: np.ndarray, states: np.ndarray) -> np.ndarray:
@@ -170,18 +169,18 @@ class LearnerCore:
         if self._parents is None:
             s = self.shapes
             self._parents = [make_actor(s.obs_dim, s.act_dim, s.max_action, s.hidden, seed=0).to(dev) for _ in range(2)]
-        for actor, p in ((self._parents[0], better), (self._parents[1], worse), (self._go_actor, worse)):
+        for actor, p in ((self._parents[0], better), (self._parents[1], worse), (self._child, worse)):
             load_flat(actor, torch.as_tensor(np.asarray(p), dtype=torch.float32, device=dev))
         flags = [p.requires_grad for p in self.td3.critic.parameters()]
         self.td3.critic.requires_grad_(False)
         try:
-            distillation_crossover(self._go_actor, self._parents[0], self._parents[1], self.td3.critic,
+            distillation_crossover(self._child, self._parents[0], self._parents[1], self.td3.critic,
                                    torch.as_tensor(states, dtype=torch.float32, device=dev), cfg.distil_epochs,
                                    cfg.distil_batch, cfg.distil_lr, self.go_gen)
         finally:
             for p, f in zip(self.td3.critic.parameters(), flags):
                 p.requires_grad_(f)
-        return parameters_to_vector(self._go_actor.parameters()).detach().cpu().numpy().astype(np.float32)
+        return parameters_to_vector(self._child.parameters()).detach().cpu().numpy().astype(np.float32)
 
     def distill_many(self, requests: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]) -> list[np.ndarray]:
         """`(slot, better, worse, states)` each: the children, in order."""

@@ -4,14 +4,15 @@ opposite-based proximal mutation (OPM, eq. 21-23) and the gradient optimization 
 OPM is one implementation in three steps, so that the evaluations of many individuals can run at once (on
 rollout workers): `opm_propose` (s_e at θ, x, θ_b), then, once F_b is known, `OPMTrial.opposite` with
 `opposite_alpha` (θ_o), then, once F_o is known, `opm_settle` (the better of the two). `EvolutionCore`
-(core/evolution.py) runs them for the individuals the plan names. GO acts on one actor in place. Neither
+(core/evolution.py) runs them for the individuals the plan names. GO acts on the actors it is given, in
+place, all at once. Neither
 touches the RL agent's networks.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
 import torch
 from torch.nn.utils import parameters_to_vector
@@ -119,35 +120,49 @@ def opm_settle(trial: OPMTrial, f_b: float, f_o: float, alpha: float) -> OPMResu
 
 # ----------------------------------------------------------------------------- GO
 def gradient_optimize(
-    actor: torch.nn.Module,
+    actors: Sequence[torch.nn.Module],
     critic: torch.nn.Module,
     sample_states: Callable[[int], torch.Tensor],
     steps: int,
     lr: float,
     batch: int,
-) -> float:
-    """The gradient optimization operator: `steps` Adam steps on actor θ maximizing Q1(s, μ_θ(s)) under the
-    RL agent's current critic (the sampled policy gradient of DDPG/TD3). The critic is not changed: its
-    parameters are excluded from autograd for the duration. A fresh Adam per application. Returns the last
-    mean Q1 (nan when steps = 0)."""
-    if steps == 0:
-        return float("nan")
-    opt = Adam(actor.parameters(), lr=lr)  # torch.optim.Adam's default update (core/adam.py)
-    flags = [p.requires_grad for p in critic.parameters()]
-    for p in critic.parameters():
-        p.requires_grad_(False)
-    try:
-        q = torch.tensor(float("nan"))
-        for _ in range(steps):
-            s = sample_states(batch)
-            q = critic.q1(s, actor(s)).mean()
-            opt.zero_grad(set_to_none=True)
-            (-q).backward()
-            opt.step()
-    finally:
-        for p, f in zip(critic.parameters(), flags):
-            p.requires_grad_(f)
-    return float(q.detach())
+) -> list[float]:
+    """The gradient optimization operator on K actors at once: for each, `steps` Adam steps on its θ maximizing
+    Q1(s, μ_θ(s)) under the RL agent's current critic (the sampled policy gradient of DDPG/TD3), in place. The
+    actors (core/td3.py's Actor: Linear, ReLU, ..., Linear, max_action·tanh) are stacked into one ensemble, layer
+    i a (K, d_in, d_out) weight evaluated with one `torch.baddbmm`, and Q1 takes the K batches as one; the loss
+    is the sum over actors of −mean Q1, so each actor's gradient is its own. Each step draws K·batch states with
+    one call of `sample_states` (actor k takes rows k·batch ... (k+1)·batch−1; with K = 1 the draws of a
+    one-actor operator). A fresh Adam (fused) per application; the critic is not changed (only the actors'
+    gradients are computed). Returns each actor's last mean Q1 (nan when steps = 0)."""
+    actors = list(actors)
+    if steps == 0 or not actors:
+        return [float("nan")] * len(actors)
+    linears = [[m for m in a.net if isinstance(m, torch.nn.Linear)] for a in actors]
+    n = len(linears[0])
+    with torch.no_grad():
+        weights = [torch.stack([lin[i].weight.t() for lin in linears]).contiguous().requires_grad_() for i in range(n)]
+        biases = [torch.stack([lin[i].bias for lin in linears]).unsqueeze(1).contiguous().requires_grad_() for i in range(n)]
+    params = [p for pair in zip(weights, biases) for p in pair]
+    opt = Adam(params, lr=lr, fused=True)
+    k, max_action = len(actors), float(actors[0].max_action)
+    q = torch.full((k,), float("nan"))
+    for _ in range(steps):
+        s = sample_states(k * batch)
+        x = s.view(k, batch, -1)
+        for i in range(n - 1):
+            x = torch.baddbmm(biases[i], x, weights[i]).relu()
+        a = max_action * torch.tanh(torch.baddbmm(biases[n - 1], x, weights[n - 1]))
+        q = critic.q1(s, a.reshape(k * batch, -1)).view(k, batch).mean(dim=1)
+        opt.zero_grad(set_to_none=True)
+        torch.autograd.backward(-q.sum(), inputs=params)
+        opt.step()
+    with torch.no_grad():
+        for j, lin in enumerate(linears):
+            for i in range(n):
+                lin[i].weight.copy_(weights[i][j].t())
+                lin[i].bias.copy_(biases[i][j, 0])
+    return [float(v) for v in q.detach()]
 
 
 # ----------------------------------------------------------------------------- PDERL's distillation crossover

@@ -253,12 +253,13 @@ class RemoteLearner:
         self._check()
         g = self.node.trainer.generation
         ids = []
-        for j, params in requests:
+        for pos, (j, params) in enumerate(requests):  # one group: the learner applies GO to all of them at once
             rid = with_attempt(f"go-{g}-{j}", self.node.attempt)
             ids.append(rid)
             with self.node.lock:
                 self.go_wanted.add(rid)
-            self.send_go({"request_id": rid, "generation": g, "index": j}, {"params": params})
+            self.send_go({"request_id": rid, "generation": g, "index": j, "group": len(requests), "position": pos},
+                         {"params": params})
         self.node.trace("go_out", f"go-{g}")
         self._wait(lambda: all(r in self.go_results for r in ids))
         self.node.trace("go_back", f"go-{g}")

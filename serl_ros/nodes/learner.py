@@ -51,6 +51,7 @@ class LearnerNode(SerlNode):
         self.from_checkpoint = set(self.core.pending) | set(self.core.pending_rl)  # trajectories the checkpoint held
         self.rl_results: dict[str, object] = {}
         self.requests: queue.Queue = queue.Queue()
+        self.go_groups: dict[tuple[int, int], dict[int, tuple[dict, dict]]] = {}  # (attempt, generation) → position → request
         self.version = 0
         self.owed = 0  # async: updates owed for the frames reported so far
         self.t_frac = 0.0
@@ -99,11 +100,31 @@ class LearnerNode(SerlNode):
         self.requests.put(("train", f))
 
     def on_go_request(self, h: dict, seg: dict) -> None:
+        """A generation's GO requests are applied together (as serl-train does): held until all `group` of
+        them are here, then queued as one piece of work, in `position` order."""
         if not self.current(h["request_id"], "go_requests"):
             return
         if h["generation"] < self.last_train_gen:
             return self.drop_stale("go_requests", f"generation {h['generation']}; last training {self.last_train_gen}")
-        self.requests.put(("go", (h, seg)))
+        n, pos = int(h["group"]), int(h["position"])
+        if pos >= n:
+            return self.drop_stale("go_requests", f"position {pos} of a group of {n}", "position")
+        key = (attempt_of(h["request_id"]), int(h["generation"]))
+        with self.lock:
+            self.go_groups = {k: g for k, g in self.go_groups.items() if k[1] >= self.last_train_gen}  # past ones
+            group = self.go_groups.setdefault(key, {})
+            sizes = {int(other["group"]) for other, _ in group.values()}
+            if sizes and sizes != {n}:
+                clash = f"a group of {n} where generation {key[1]}'s group is of {sizes.pop()}"
+            else:
+                clash = ""
+                group[pos] = (h, seg)  # a copy sent again replaces the first
+                if len(group) < n:
+                    return
+                del self.go_groups[key]
+        if clash:
+            return self.drop_stale("go_requests", clash, "group")
+        self.requests.put(("go", [group[i] for i in range(n)]))
 
     def on_distil_request(self, h: dict, seg: dict) -> None:
         if not self.current(h["request_id"], "distil_requests"):
@@ -125,6 +146,7 @@ class LearnerNode(SerlNode):
         abandoned generations goes; what the checkpoint held stays."""
         with self.lock:
             self.rl_results = {j: r for j, r in self.rl_results.items() if attempt_of(j) >= k}
+            self.go_groups = {key: g for key, g in self.go_groups.items() if key[0] >= k}
             self.core.pending = {j: r for j, r in self.core.pending.items() if j in self.from_checkpoint or attempt_of(j) >= k}
             self.core.pending_rl = {j: r for j, r in self.core.pending_rl.items()
                                     if j in self.from_checkpoint or attempt_of(j) >= k}
@@ -218,15 +240,17 @@ class LearnerNode(SerlNode):
                           "rb_rl": rep.rb_rl, "rb_pop": rep.rb_pop, "actor_version": self.version,
                           "total_updates": self.core.td3.total_updates})
 
-    def _go(self, h: dict, seg: dict) -> None:
-        self.trace("go_start", h["request_id"])
+    def _go(self, group: list[tuple[dict, dict]]) -> None:
+        for h, _ in group:
+            self.trace("go_start", h["request_id"])
         if self.share is not None:
             # GO runs while evolution waits for it and the workers have nothing to do (OPM follows GO)
             self.trace("go_threads", str(self.share.adjust(second_look=True)))
-        params = self.core.gradient_optimize(seg["params"].reshape(-1))
-        self.send_go({"request_id": h["request_id"], "generation": h["generation"], "index": h["index"], "mean_q": None},
-                     {"params": params})
-        self.trace("go_done", h["request_id"])
+        new = self.core.gradient_optimize_many([(h["index"], seg["params"].reshape(-1)) for h, seg in group])
+        for (h, _), params in zip(group, new):
+            self.send_go({"request_id": h["request_id"], "generation": h["generation"], "index": h["index"], "mean_q": None},
+                         {"params": params})
+            self.trace("go_done", h["request_id"])
 
     def _distil(self, h: dict, seg: dict) -> None:
         self.trace("distil_start", h["request_id"])
@@ -279,14 +303,15 @@ class LearnerNode(SerlNode):
             if what == "wake":
                 continue
             self.state, self.idle_since = f"busy: {what}", 0.0
-            if what in ("train", "go", "distil") and attempt_of((f if what == "train" else f[0])["request_id"]) < self.attempt:
+            head = f if what == "train" else f[0][0] if what == "go" else f[0] if what == "distil" else None
+            if head is not None and attempt_of(head["request_id"]) < self.attempt:
                 pass  # queued before a restore: abandoned
             elif what == "train":
                 self.served = True
                 self._train(f)
             elif what == "go":
                 self.served = True
-                self._go(*f)
+                self._go(f)
             elif what == "distil":
                 self.served = True
                 self._distil(*f)
