@@ -79,10 +79,11 @@ def test_a_failed_checkpoint_is_reported_at_once_retried_and_cleaned_up(referenc
     finally:
         stop_process_group(proc)
     assert proc.returncode == 0, out[-3000:]
+    # the failed checkpoint's parts (evolution's was written) are removed (at 2cf4289 they stayed)
+    assert not (run / ".checkpoint_parts").exists() or not any((run / ".checkpoint_parts").iterdir())
     assert "checkpoint of generation 1 failed: learner: InjectedFault" in out and "No space left on device" in out
     assert "checkpoint of generation 2 written after a failure" in out  # retried at the next generation
     same_run(algorithmic(rows(run)), expected, run)
-    assert not (run / ".checkpoint_parts").exists() or not any((run / ".checkpoint_parts").iterdir())
     assert torch.load(run / "checkpoint.pt", weights_only=True)["trainer"]["loop"]["generation"] == len(expected)
 
 
@@ -294,46 +295,75 @@ def test_a_coordinator_of_another_run_is_ignored_and_one_that_resumed_this_run_i
     assert not leftover_processes(ns)
 
 
+class Peer:
+    """An rclpy node of another process on the run's domain and namespace: it reads `status` and can publish on
+    `topics` and `/diagnostics`. `start()` waits until the run is past generation 1 and every subscription of
+    the run to those topics has matched it (volatile topics: nothing it sends then is lost)."""
+
+    def __init__(self, ns: str, topics: tuple[str, ...]):
+        import json
+
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+
+        from serl_ros import codec
+
+        self.schemas = codec.load_schemas()
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node("peer", namespace=ns, context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.status: dict = {}
+        st = self.schemas["status"]
+        self.node.create_subscription(st.ros_type(), st.full_name(ns), lambda m: self.status.update(json.loads(m.data)),
+                                      st.qos_profile())
+        self.pub = {t: self.node.create_publisher(self.schemas[t].ros_type(), self.schemas[t].full_name(ns),
+                                                  self.schemas[t].qos_profile()) for t in topics}
+        self.diag = self.node.create_publisher(DiagnosticArray, "/diagnostics", self.schemas["diagnostics"].qos_profile())
+
+    def start(self) -> None:
+        from nodesys import spin_until
+
+        assert spin_until(self.ex, lambda: self.status.get("state") == "running" and self.status.get("generation", 0) >= 1,
+                          120.0), self.status
+        assert spin_until(self.ex, lambda: all(
+            p.get_subscription_count() >= len(self.node.get_subscriptions_info_by_topic(p.topic_name)) > 0
+            for p in [*self.pub.values(), self.diag]), 30.0)
+
+    def spin(self, seconds: float) -> None:
+        from nodesys import spin_until
+
+        spin_until(self.ex, lambda: False, seconds)
+
+    def close(self) -> None:
+        import rclpy
+
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
 def test_a_hostile_peer_without_the_key_steers_nothing(reference, tmp_path):
     """A process on the same domain and namespace that knows the topics but not the run's key sends a stop, a
     checkpoint into /tmp, a restore from a foreign file, forged rollouts, a forged learner heartbeat (another
     pid: a restore would follow) and a forged generation report: all dropped and counted; the run ends as
-    serl-train's and nothing is written outside it. A peer with the key (a buggy node of the run) that names
-    a path outside the run directory is refused too."""
-    import json
-
+    serl-train's and nothing is written outside it."""
     import numpy as np
-    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from rclpy.executors import SingleThreadedExecutor
 
-    from nodesys import spin_until
     from serl_ros import codec
-    from serl_ros.nodes.auth import RunKey, new_key
+    from serl_ros.nodes.auth import new_key
 
     params, expected = reference
     run, ns, key = tmp_path / "run", f"/hostile_{os.getpid()}", new_key()
     evil = tmp_path / "evil"
-    schemas = codec.load_schemas()
     proc = spawned(params, run, ns, "-p", "heartbeat_timeout:=30.0", env={"SERL_ROS_RUN_KEY": key})
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = rclpy.create_node("hostile", namespace=ns, context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    status = {}
-    st = schemas["status"]
-    node.create_subscription(st.ros_type(), st.full_name(ns), lambda m: status.update(json.loads(m.data)), st.qos_profile())
-    pub = {t: node.create_publisher(schemas[t].ros_type(), schemas[t].full_name(ns), schemas[t].qos_profile())
-           for t in ("control", "rollouts", "generation_reports")}
-    diag = node.create_publisher(DiagnosticArray, "/diagnostics", schemas["diagnostics"].qos_profile())
+    peer = Peer(ns, ("control", "rollouts", "generation_reports"))
     try:
-        assert spin_until(ex, lambda: status.get("state") == "running" and status.get("generation", 0) >= 1, 120.0), status
-        # every subscription of the run to these topics has matched its publisher (volatile: none is lost)
-        assert spin_until(ex, lambda: all(
-            p.get_subscription_count() >= len(node.get_subscriptions_info_by_topic(p.topic_name)) > 0
-            for p in [*pub.values(), diag]), 30.0)
-        ctl = schemas["control"]
+        peer.start()
+        ctl, schemas = peer.schemas["control"], peer.schemas
         forged = [
             ("control", codec.encode_json(ctl, {"command": "stop", "generation": 0, "checkpoint_dir": "", "id": "x-1"})),
             ("control", codec.encode_json(ctl, {"command": "checkpoint", "generation": 1, "checkpoint_dir": str(evil), "id": "x-2"})),
@@ -348,21 +378,15 @@ def test_a_hostile_peer_without_the_key_steers_nothing(reference, tmp_path):
             {"obs": z, "act": np.zeros((2, 3), np.float32), "rew": np.full(2, 5e5, np.float32), "next_obs": z,
              "done": np.zeros(2, np.float32)})))
         for topic, msg in forged:
-            pub[topic].publish(msg)
+            peer.pub[topic].publish(msg)
         fake = DiagnosticStatus(name=codec.status_name(ns, "learner"), message="ready", hardware_id="elsewhere:1")
         fake.values = [KeyValue(key="role", value="learner"), KeyValue(key="pid", value="1"), KeyValue(key="matched", value="1")]
         for _ in range(3):
-            diag.publish(DiagnosticArray(status=[fake]))
-            spin_until(ex, lambda: False, 0.3)
-        # a node of the run (it has the key) naming a path outside the run: refused, not written
-        buggy = codec.encode_json(ctl, {"command": "checkpoint", "generation": 1, "checkpoint_dir": str(evil / "x"), "id": "b-1"})
-        RunKey.from_hex(key).sign_msg(buggy)
-        pub["control"].publish(buggy)
+            peer.diag.publish(DiagnosticArray(status=[fake]))
+            peer.spin(0.3)
         out = finish(proc, timeout=240)
     finally:
-        ex.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+        peer.close()
         stop_process_group(proc)
     assert proc.returncode == 0, out[-3000:]
     same_run(algorithmic(rows(run)), expected, run)
@@ -370,8 +394,38 @@ def test_a_hostile_peer_without_the_key_steers_nothing(reference, tmp_path):
     assert "learner lost" not in out and "restore" not in out.lower().replace("restore_", "")
     logs = {n: (run / f"{n}.log").read_text(errors="replace") for n in ("evolution", "learner", "experience_filter")}
     assert "control unsigned" in logs["learner"] or "unsigned" in logs["learner"]
-    assert "refused the path" in logs["learner"] and "refused the path" in logs["evolution"]
     assert "unsigned" in logs["evolution"] and "unsigned" in logs["experience_filter"]
+    assert not leftover_processes(ns)
+
+
+# ------------------------------------------------------------------ 10. paths from the wire
+def test_a_command_naming_a_path_outside_the_run_is_refused_whoever_signed_it(reference, tmp_path):
+    """A checkpoint command with the run's own signature (a buggy node of the run, or a leaked key) naming a
+    directory outside the run: each node refuses the path with a log line (and counts it in `refused_paths`),
+    nothing is written there, and the run ends as serl-train's."""
+    from serl_ros import codec
+    from serl_ros.nodes.auth import RunKey, new_key
+
+    params, expected = reference
+    run, ns, key = tmp_path / "run", f"/paths_{os.getpid()}", new_key()
+    evil = tmp_path / "evil"
+    proc = spawned(params, run, ns, env={"SERL_ROS_RUN_KEY": key})
+    peer = Peer(ns, ("control",))
+    try:
+        peer.start()
+        cmd = codec.encode_json(peer.schemas["control"], {"command": "checkpoint", "generation": 1,
+                                                          "checkpoint_dir": str(evil / "x"), "id": "b-1"})
+        RunKey.from_hex(key).sign_msg(cmd)
+        peer.pub["control"].publish(cmd)
+        out = finish(proc, timeout=240)
+    finally:
+        peer.close()
+        stop_process_group(proc)
+    assert proc.returncode == 0, out[-3000:]
+    assert not evil.exists()  # at 2cf4289 the learner and evolution wrote their parts there
+    same_run(algorithmic(rows(run)), expected, run)
+    logs = {n: (run / f"{n}.log").read_text(errors="replace") for n in ("evolution", "learner")}
+    assert "refused the path" in logs["learner"] and "refused the path" in logs["evolution"]
     assert not leftover_processes(ns)
 
 
