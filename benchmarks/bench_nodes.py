@@ -77,23 +77,21 @@ def messaging(trace_dir: Path, gens: int) -> dict[str, float]:
     """Seconds per generation that messages spent between nodes, from the SERL_ROS_TRACE files: for every job,
     evolution's publish to the worker's decoded copy plus the end of the episodes to evolution's decoded
     result (encode + transport + decode both ways, with the wait in the receiving executor); for every train
-    request, the request's way in and the report's way back; for GO, the batch's round trip less the learner's
-    compute. Jobs queued at a busy worker are not counted (that wait is work, not messaging)."""
+    request, the request's way in and the report's way back; for GO, the group's round trip less the learner's
+    compute (both traced with the id go-<generation>). Jobs queued at a busy worker are not counted (that wait is work, not messaging)."""
     ev: dict[str, dict[str, float]] = {}
     for f in trace_dir.glob("*.trace"):
         for line in f.read_text().splitlines():
             t, e, *i = line.split()
             ev.setdefault(i[0] if i else "", {})[e] = float(t)
     jobs = train = go = 0.0
-    go_compute = sum(e["go_done"] - e["go_start"] for e in ev.values() if "go_done" in e and "go_start" in e)
     for i, e in ev.items():
         if {"job_out", "job_in", "ran", "result_in"} <= e.keys():
             jobs += (e["job_in"] - e["job_out"]) + (e["result_in"] - e["ran"])
         elif {"train_out", "train_in", "train_done", "train_back"} <= e.keys():
             train += (e["train_in"] - e["train_out"]) + (e["train_back"] - e["train_done"])
-        elif {"go_out", "go_back"} <= e.keys():
-            go += e["go_back"] - e["go_out"]
-    go -= go_compute
+        elif {"go_out", "go_start", "go_done", "go_back"} <= e.keys():  # one generation's GO group
+            go += (e["go_back"] - e["go_out"]) - (e["go_done"] - e["go_start"])
     n = max(gens, 1)
     return {"jobs": jobs / n, "train": train / n, "go": go / n, "total": (jobs + train + go) / n}
 

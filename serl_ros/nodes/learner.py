@@ -241,8 +241,8 @@ class LearnerNode(SerlNode):
                           "total_updates": self.core.td3.total_updates})
 
     def _go(self, group: list[tuple[dict, dict]]) -> None:
-        for h, _ in group:
-            self.trace("go_start", h["request_id"])
+        gid = f"go-{group[0][0]['generation']}"  # the group, as evolution traces it (go_out, go_back)
+        self.trace("go_start", gid)
         if self.share is not None:
             # GO runs while evolution waits for it and the workers have nothing to do (OPM follows GO)
             self.trace("go_threads", str(self.share.adjust(second_look=True)))
@@ -250,7 +250,7 @@ class LearnerNode(SerlNode):
         for (h, _), params in zip(group, new):
             self.send_go({"request_id": h["request_id"], "generation": h["generation"], "index": h["index"], "mean_q": None},
                          {"params": params})
-            self.trace("go_done", h["request_id"])
+        self.trace("go_done", gid)
 
     def _distil(self, h: dict, seg: dict) -> None:
         self.trace("distil_start", h["request_id"])
