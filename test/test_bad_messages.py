@@ -9,7 +9,8 @@ in this process publishes, on every data topic the nodes subscribe to (MALFORMED
   JSON_CASES): data shorter than the header says, a segment renamed, strides not adding up, NaN / inf
   in the data or the header, a header that is not JSON, schema version 99, another schema's name, a
   field missing or unknown, a truncated JSON string, on `control` an unknown command, and on the
-  worker's own `jobs` topic a job addressed to another worker (JOBS_CASES);
+  worker's own `jobs` topic a job addressed to another worker (JOBS_CASES), on `go_requests` a request of
+  a future generation placed outside its group (GO_CASES);
 - once the run is past generation 3, a well-formed message (codec.encode / encode_json) of generation 0
   with ids the system never issued, on every topic with a stale rule (STALE).
 
@@ -351,6 +352,15 @@ CONTROL_CASES = {"unknown_command": (js_unknown_command, "bad_field")}
 
 JOBS_CASES = {"other_worker": (mb_other_worker, "bad_field")}
 
+
+def mb_go_position_past_group(topic):  # a GO request of a future generation whose place is outside its group
+    h, dims, data = _parts(topic)
+    h.update(generation=10**6, group=2, position=2)  # past every training: only the group check drops it
+    return _multiarray(_label(h), dims, data)
+
+
+GO_CASES = {"position_past_group": (mb_go_position_past_group, "stale")}
+
 # Every message the injector sends is signed with the run's key (a buggy peer of this run: the codec must catch
 # it), but these: a valid message unsigned (a process of no run), signed with another key (another run's node,
 # or a hostile one that made up a key), and signed then altered (forged).
@@ -389,7 +399,7 @@ def cases(topic: str) -> dict:
     if _long_field(topic):
         long = {"oversized_field": (mb_oversized_field if SCHEMAS[topic].is_multiarray else js_oversized_field, "oversized")}
     if SCHEMAS[topic].is_multiarray:
-        extra = JOBS_CASES if topic == "jobs" else {}
+        extra = JOBS_CASES if topic == "jobs" else GO_CASES if topic == "go_requests" else {}
         return {**MULTIARRAY_CASES, **extra, **AUTH_CASES, **long}
     extra = CONTROL_CASES if topic == "control" else {}
     return {**JSON_CASES, **extra, **AUTH_CASES, **long}
