@@ -18,6 +18,7 @@ import torch
 from torch.nn.utils import parameters_to_vector
 
 from .adam import Adam
+from .td3 import stack_biases, stack_weights, stacked_mlp
 
 
 # ----------------------------------------------------------------------------- OPM
@@ -141,18 +142,15 @@ def gradient_optimize(
     linears = [[m for m in a.net if isinstance(m, torch.nn.Linear)] for a in actors]
     n = len(linears[0])
     with torch.no_grad():
-        weights = [torch.stack([lin[i].weight.t() for lin in linears]).contiguous().requires_grad_() for i in range(n)]
-        biases = [torch.stack([lin[i].bias for lin in linears]).unsqueeze(1).contiguous().requires_grad_() for i in range(n)]
+        weights = [stack_weights(*(lin[i].weight for lin in linears)).requires_grad_() for i in range(n)]
+        biases = [stack_biases(*(lin[i].bias for lin in linears)).requires_grad_() for i in range(n)]
     params = [p for pair in zip(weights, biases) for p in pair]
     opt = Adam(params, lr=lr, fused=True)
     k, max_action = len(actors), float(actors[0].max_action)
     q = torch.full((k,), float("nan"))
     for _ in range(steps):
         s = sample_states(k * batch)
-        x = s.view(k, batch, -1)
-        for i in range(n - 1):
-            x = torch.baddbmm(biases[i], x, weights[i]).relu()
-        a = max_action * torch.tanh(torch.baddbmm(biases[n - 1], x, weights[n - 1]))
+        a = max_action * torch.tanh(stacked_mlp(s.view(k, batch, -1), weights, biases))  # Actor.forward, K at once
         q = critic.q1(s, a.reshape(k * batch, -1)).view(k, batch).mean(dim=1)
         opt.zero_grad(set_to_none=True)
         torch.autograd.backward(-q.sum(), inputs=params)

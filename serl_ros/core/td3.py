@@ -111,11 +111,7 @@ class Critic(nn.Module):
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         sa = torch.cat((obs, act), dim=1)
-        x = sa.expand(2, *sa.shape)
-        last = len(self.weights) - 1
-        for i in range(last):
-            x = torch.baddbmm(self.biases[i], x, self.weights[i]).relu_()
-        q = torch.baddbmm(self.biases[last], x, self.weights[last])
+        q = stacked_mlp(sa.expand(2, *sa.shape), self.weights, self.biases)
         return q[0], q[1]
 
     def q1(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
@@ -131,14 +127,23 @@ class Critic(nn.Module):
         return [(w[q].t(), b[q, 0]) for w, b in zip(self.weights, self.biases)]
 
 
-def _stack_weight(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
-    """Two nn.Linear-shaped (d_out, d_in) tensors (weights, or their Adam moments) as the ensemble's (2, d_in, d_out)."""
-    return torch.stack([q1.t(), q2.t()]).contiguous()
+def stacked_mlp(x: torch.Tensor, weights: Sequence[torch.Tensor], biases: Sequence[torch.Tensor]) -> torch.Tensor:
+    """E stacked MLPs (Linear, ReLU, ..., Linear) at once: x (E, B, d_in), layer i's ``weights[i]`` (E, d_in,
+    d_out) and ``biases[i]`` (E, 1, d_out); one ``torch.baddbmm`` per layer. The critic's twins and GO's actors."""
+    last = len(weights) - 1
+    for i in range(last):
+        x = torch.baddbmm(biases[i], x, weights[i]).relu_()
+    return torch.baddbmm(biases[last], x, weights[last])
 
 
-def _stack_bias(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
-    """Two (d_out,) tensors (biases, or their Adam moments) as the ensemble's (2, 1, d_out)."""
-    return torch.stack([q1, q2]).unsqueeze(1).contiguous()
+def stack_weights(*ws: torch.Tensor) -> torch.Tensor:
+    """E nn.Linear-shaped (d_out, d_in) tensors (weights, or their Adam moments) as a stacked (E, d_in, d_out)."""
+    return torch.stack([w.t() for w in ws]).contiguous()
+
+
+def stack_biases(*bs: torch.Tensor) -> torch.Tensor:
+    """E (d_out,) tensors (biases, or their Adam moments) as a stacked (E, 1, d_out)."""
+    return torch.stack(bs).unsqueeze(1).contiguous()
 
 
 def _twin_to_ensemble(d: dict, n_layers: int) -> dict:
@@ -147,8 +152,8 @@ def _twin_to_ensemble(d: dict, n_layers: int) -> dict:
     out = {}
     for i in range(n_layers):
         k = 2 * i  # nn.Sequential index of the i-th Linear (Linear, ReLU, Linear, ...)
-        out[f"weights.{i}"] = _stack_weight(d[f"q1_net.{k}.weight"], d[f"q2_net.{k}.weight"])
-        out[f"biases.{i}"] = _stack_bias(d[f"q1_net.{k}.bias"], d[f"q2_net.{k}.bias"])
+        out[f"weights.{i}"] = stack_weights(d[f"q1_net.{k}.weight"], d[f"q2_net.{k}.weight"])
+        out[f"biases.{i}"] = stack_biases(d[f"q1_net.{k}.bias"], d[f"q2_net.{k}.bias"])
     return out
 
 
@@ -161,8 +166,8 @@ def _twin_opt_to_ensemble(d: dict, n_layers: int) -> dict:
     if len(group["params"]) != n_old or set(int(k) for k in old) - set(range(n_old)):
         raise ValueError(f"critic optimizer state: {len(group['params'])} parameters, expected {n_old} of the two-network critic")
     new_state = {}
-    for new_i, (stack, i) in enumerate([(_stack_weight, i) for i in range(n_layers)] + [(_stack_bias, i) for i in range(n_layers)]):
-        a = 2 * i + (stack is _stack_bias)  # Q1's parameter; Q2's is 2 * n_layers further on
+    for new_i, (stack, i) in enumerate([(stack_weights, i) for i in range(n_layers)] + [(stack_biases, i) for i in range(n_layers)]):
+        a = 2 * i + (stack is stack_biases)  # Q1's parameter; Q2's is 2 * n_layers further on
         sa, sb = old.get(a), old.get(a + 2 * n_layers)
         if sa is None or sb is None:
             if sa is not sb:
