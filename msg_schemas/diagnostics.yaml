@@ -148,6 +148,12 @@ heartbeat:
       from: [evolution]
       read_by: []
       description: jobs sent again (job_retry, or a lost worker's jobs)
+    data_resent:
+      type: integer
+      minimum: 0
+      from: [evolution]
+      read_by: []
+      description: held results sent again on rollouts to the experience filter or the learner (data_retry)
     waiting:
       enum: ['', learner, filter]
       from: [evolution]
@@ -200,9 +206,17 @@ heartbeat:
       type: number
       minimum: 0
       from: [learner]
-      read_by: [coordinator]
+      read_by: [coordinator, evolution]
       units: s
-      description: how long a request has waited for the data it names (the coordinator's stall check)
+      description: how long a request has waited for the data it names (the coordinator's stall check; evolution
+        sends what missing_data names again after data_retry)
+    missing_data:
+      type: string
+      maxLength: 2000
+      from: [learner]
+      read_by: [evolution]
+      description: the job ids (';'-separated, as many as fit) of the results a waiting request still lacks; empty
+        when none
     idle_s:
       type: number
       minimum: 0

@@ -6,11 +6,13 @@ version: 1
 encoding: multiarray_json_header
 max_bytes: 536870912
 qos: {reliability: reliable, history: keep_all, depth: null, durability: volatile}
-publishers: [rollout_worker]
+publishers: [rollout_worker, evolution]
 subscribers: [evolution, experience_filter, learner]
 description: >-
   The result of one job: every episode's return, length and truncation flag, and all transitions of
-  all episodes of the job concatenated in episode order (T rows = the sum of lengths).
+  all episodes of the job concatenated in episode order (T rows = the sum of lengths). Evolution sends a
+  result it holds again (worker: evolution) to the experience filter or the learner when they lack it
+  after data_retry seconds (its worker died before every reader had it).
 message:
   $schema: http://json-schema.org/draft-04/schema#
   title: 'rollouts: the JSON header in layout.dim[0].label'
@@ -55,7 +57,7 @@ message:
       type: string
       minLength: 1
       maxLength: 128
-      description: node name of the worker that ran the job
+      description: node name of the worker that ran the job, or evolution for a result it sends again
     returns:
       type: array
       items:

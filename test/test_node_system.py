@@ -475,27 +475,43 @@ def test_lost_messages_are_asked_for_again(reference, tmp_path):
     would): a job before its worker (evolution sends it again after job_retry), a result before evolution
     (sent again; the worker runs the finished job again, the filter ignores the second copy), a generation
     report before the coordinator (it asks again; evolution resends the report without running the
-    generation twice) and the learner's checkpoint ack (the coordinator asks again). The run ends with the
-    same metrics as serl-train."""
+    generation twice) and the learner's checkpoint ack (the coordinator asks again). Results that reached
+    evolution but not another reader, as when their worker dies right after sending (a reliable message is
+    delivered to each reader on its own, and a dead writer sends nothing again): an evaluation before the
+    filter (undecided after data_retry, evolution sends it again), the RL agent's rollout and a kept
+    trajectory before the learner (its heartbeat names them; evolution sends them again), without going back
+    to a checkpoint. The run ends with the same metrics as serl-train."""
     _, expected = reference
-    params = params_file(tmp_path / "params.yaml", job_retry=2.0, command_retry=2.0)
+    params = params_file(tmp_path / "params.yaml", job_retry=2.0, command_retry=2.0, data_retry=2.0)
     run = tmp_path / "run"
     ns = f"/lost_{os.getpid()}"
     lose = ("rollout_worker_1@jobs:job_id=g2-evaluate-1,evolution@rollouts:job_id=g3-evaluate-2,"
-            "coordinator@generation_reports:generation=2,coordinator@checkpoint_acks:node=learner")
+            "coordinator@generation_reports:generation=2,coordinator@checkpoint_acks:node=learner,"
+            "experience_filter@rollouts:job_id=g4-evaluate-1,learner@rollouts:job_id=g4-rl-0,learner@kept:generation=5")
     proc = start_system(params, run, 1, "strict", ns, env_extra={"SERL_ROS_LOSE": lose})
     try:
         out = finish(proc)
     finally:
         stop_process_group(proc)
     assert proc.returncode == 0, out[-3000:]
-    logs = {n: (tmp_path / "run.logs" / f"{n}.log").read_text(errors="replace") for n in ("evolution", "rollout_worker_1")}
+    logs = {n: (tmp_path / "run.logs" / f"{n}.log").read_text(errors="replace")
+            for n in ("evolution", "rollout_worker_1", "learner", "experience_filter")}
     assert "lost the first jobs message with job_id=g2-evaluate-1" in logs["rollout_worker_1"]
     assert "lost the first rollouts message with job_id=g3-evaluate-2" in logs["evolution"]
     for job in ("g2-evaluate-1", "g3-evaluate-2"):
         assert f"no result for job {job} from rollout_worker_1 after 2 s: sent again" in logs["evolution"], logs["evolution"][-2000:]
     assert "no report of generation 2 after 2 s and evolution is not running it: asked again" in out, out[-3000:]
     assert "no answer from ['learner'] after 2 s: asked again" in out, out[-3000:]
+    # the filter's and the learner's lost inputs came again from evolution, and nothing went back to a checkpoint
+    assert "lost the first rollouts message with job_id=g4-evaluate-1" in logs["experience_filter"]
+    assert re.search(r"no decision of the experience filter on \d+ evaluate results after 2 s: sent [^\n]*g4-evaluate-1",
+                     logs["evolution"]), logs["evolution"][-3000:]
+    kept = re.search(r"lost the first kept message with generation=5", logs["learner"])
+    assert kept and "lost the first rollouts message with job_id=g4-rl-0" in logs["learner"], logs["learner"][-3000:]
+    assert "took g4-rl-0 from evolution (its first copy never came)" in logs["learner"], logs["learner"][-3000:]
+    assert re.search(r"took g5-(evaluate|opm_basic|opm_opposite)-\S+ from evolution", logs["learner"]), logs["learner"][-3000:]
+    assert re.search(r"the learner has waited \d+ s for \d+ results: sent [^\n]*g4-rl-0", logs["evolution"]), logs["evolution"][-3000:]
+    assert "stalled" not in out and "continuing with a new learner" not in out, out[-3000:]
     same_run(algorithmic(rows(run)), expected, run)
     assert (run / "checkpoint.pt").exists()
     assert not leftover_processes(ns)
@@ -506,14 +522,15 @@ def test_lost_learner_and_filter_inputs_go_back_to_the_checkpoint(reference, tmp
     (evolution then waits for the filter's decisions), the RL agent's rollout before the learner (the learner
     waits for the data its train request names) and a train report before evolution (it waits for a learner
     that has nothing in hand). Each stalls the run; after `stall_timeout` the coordinator takes every node
-    back to the last checkpoint with a new learner, and the run ends with the same metrics as serl-train."""
+    back to the last checkpoint with a new learner, and the run ends with the same metrics as serl-train.
+    (data_retry:=0: evolution does not send the results it holds again, which would repair the first two.)"""
     params, expected = reference
     run = tmp_path / "run"
     ns = f"/stall_{os.getpid()}"
     # (ids issued after the first restore end in .r1: the RL agent's job of generation 4 is g4-rl-0.r1)
     lose = "experience_filter@rollouts:job_id=g2-evaluate-1,learner@rollouts:job_id=g4-rl-0.r1,evolution@learner_reports:generation=6"
     coord = ros2run("coordinator", "--ros-args", "--params-file", str(params), "-p", f"namespace:={ns}", "-p", f"run_dir:={run}",
-                    "-p", "checkpoint_every:=1", "-p", "stall_timeout:=3.0")
+                    "-p", "checkpoint_every:=1", "-p", "stall_timeout:=3.0", "-p", "data_retry:=0.0")
     proc = launch(coord, tmp_path / "run.out", {**os.environ, "SERL_ROS_LOSE": lose})
     try:
         out = finish(proc, timeout=300)

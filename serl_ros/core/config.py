@@ -467,6 +467,10 @@ SYSTEM: dict[str, SystemParam] = {
     "job_retry": SystemParam(60.0, "seconds after which a job with no result is sent again, to the same live worker "
                                    "(a lost message; the late duplicate is ignored); 0: never", _nonneg, ">= 0",
                              used_by="evolution", live=True),
+    "data_retry": SystemParam(10.0, "seconds the experience filter (for its decisions) or the learner (for the data a "
+                                    "request names) may lack a result that evolution holds before evolution sends it "
+                                    "to them again (its worker died before every reader had it); 0: never",
+                              _nonneg, ">= 0", used_by="evolution", live=True),
 }
 
 # Keys that belong to the ROS node system, accepted in shared parameter files and checked, but not used, by the

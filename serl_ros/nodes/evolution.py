@@ -8,10 +8,16 @@ experience filter
 (`filter_decisions`).
 
 ROS surface (msg_schemas/): subscribes `rollouts`, `filter_decisions`, `learner_reports`, `go_results`,
-`rl_actor`, `control`, `/diagnostics` (to know the workers); publishes `<worker>/jobs` (one per worker),
-`learner_requests`, `go_requests`, `distil_requests`, `generation_reports`, `checkpoint_acks`; heartbeat on
-`/diagnostics`.
+`rl_actor`, `control`, `/diagnostics` (to know the workers and what the learner lacks); publishes
+`<worker>/jobs` (one per worker), `learner_requests`, `go_requests`, `distil_requests`, `generation_reports`,
+`checkpoint_acks`, and `rollouts` again for a reader that missed one (`data_retry`); heartbeat on `/diagnostics`.
 One generation runs per `run_generation` command from the coordinator.
+
+The results it took in (this generation's and the last one's) are kept: a worker that dies right after
+sending a result may have reached evolution and not the experience filter or the learner (DDS delivers a
+reliable message to each reader on its own, and a dead writer sends nothing again). A filter that has not
+decided on a result after `data_retry` seconds, or a learner whose heartbeat names a result it has waited
+that long for (`missing_data`), gets it again from evolution (`worker` = evolution on `rollouts`).
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ from ..core.loop import Trainer, shapes_for
 from .base import SerlNode, wait_until
 from .ids import with_attempt
 from .process import exit_process, run_node
-from .wire import result_from_message
+from .wire import RESENT_BY, result_from_message, rollout_message
 
 
 class RemoteExecutor:
@@ -53,6 +59,9 @@ class RemoteExecutor:
         self.duplicates = 0
         self.pids: dict[str, int] = {}  # name → the pid its heartbeats give
         self.restarted: set[str] = set()  # workers that failed or came back as a new process since the last look
+        self.held: dict[str, object] = {}  # job id → result taken in, of this generation and the last (resend)
+        self.send_again = node.publisher("rollouts")  # a held result, to a reader that missed it
+        self.data_resent = 0
 
     def heartbeat(self, name: str, matched: bool, pid: int = 0, failed: bool = False) -> None:
         """A worker's heartbeat. The first opens its jobs topic; it gets jobs once its heartbeat says it has
@@ -81,6 +90,8 @@ class RemoteExecutor:
                       if now - t < self.timeout and self.sends[w].endpoint.get_subscription_count() > 0)
 
     def on_result(self, h: dict, seg: dict) -> None:
+        if h["worker"] == RESENT_BY:
+            return  # our own copy of a held result, for another reader
         self.node.trace("result_in", h["job_id"])
         with self.node.lock:
             jid = h["job_id"]
@@ -103,7 +114,20 @@ class RemoteExecutor:
 
     def reset(self) -> None:
         """A restore: nothing issued before counts (its results are stale; the same ids come back with the attempt)."""
-        self.results, self.wanted, self.completed = {}, set(), set()
+        self.results, self.wanted, self.completed, self.held = {}, set(), set(), {}
+
+    def resend(self, ids, why: str) -> list[str]:
+        """Publish the held results of these jobs on `rollouts` again (for `why`: the reader that lacks them);
+        the ids sent (a result no longer held is not)."""
+        with self.node.lock:
+            found = [self.held[j] for j in ids if j in self.held]
+        for r in found:
+            self.send_again(*rollout_message(r, RESENT_BY))
+        if found:
+            self.data_resent += len(found)
+            self.node.get_logger().warning(f"{why}: sent {', '.join(r.job_id for r in found)} again "
+                                           f"({self.data_resent} results sent again so far)")
+        return [r.job_id for r in found]
 
     def run(self, jobs: list) -> list:
         node = self.node
@@ -160,6 +184,10 @@ class RemoteExecutor:
             out = [self.results.pop(j.job_id) for j in jobs if j.job_id in self.results]
             self.wanted -= {j.job_id for j in jobs}
             self.completed |= {r.job_id for r in out}
+            if out:  # the train request of g + 1 names the RL results and OPM trials of g
+                oldest = min(r.generation for r in out) - 1
+                self.held = {j: r for j, r in self.held.items() if r.generation >= oldest}
+                self.held.update((r.job_id, r) for r in out)
         if len(out) != len(jobs):
             raise RuntimeError("stopped while jobs were running")
         return out
@@ -306,10 +334,19 @@ class RemoteFilter:
                 self.decisions[d["job_id"]] = bool(d["accepted"])
 
     def decide(self, generation: int, phase: str, results: list) -> np.ndarray:
+        """The filter's decisions on these results; undecided after `data_retry` seconds (the filter may never
+        have had some of them: their worker died right after sending), the undecided ones go to it again."""
         ids = [r.job_id for r in results]
-        with self.node.waiting_on("filter"):
-            if not wait_until(lambda: all(i in self.decisions for i in ids), None, self.node.interrupted, self.node.changed):
-                raise RuntimeError("stopped while waiting for the experience filter")
+        node = self.node
+        with node.waiting_on("filter"):
+            while not wait_until(lambda: all(i in self.decisions for i in ids), node.data_retry or None,
+                                 node.interrupted, node.changed):
+                if node.interrupted():
+                    raise RuntimeError("stopped while waiting for the experience filter")
+                with node.lock:
+                    undecided = [i for i in ids if i not in self.decisions]
+                node.remote_jobs.resend(undecided, f"no decision of the experience filter on {len(undecided)} "
+                                                   f"{phase} results after {node.data_retry:.0f} s")
         with self.node.lock:
             return np.array([self.decisions.pop(i) for i in ids], dtype=bool)
 
@@ -324,6 +361,8 @@ class EvolutionNode(SerlNode):
         self.interrupted = lambda: self.stopping.is_set() or self.aborting.is_set()
         self.remote_jobs = RemoteExecutor(self, float(self.extra["worker_timeout"]), float(self.extra["job_retry"]),
                                           int(self.extra["jobs_in_flight"]))
+        self.data_retry = float(self.extra["data_retry"])
+        self.asked_again: dict[str, float] = {}  # job id → when it was last sent again for the learner
         self.last_report: dict | None = None
         self.learner = RemoteLearner(self)
         self.filter = RemoteFilter(self)
@@ -374,6 +413,19 @@ class EvolutionNode(SerlNode):
                 with self.lock:
                     self.remote_jobs.heartbeat(name, values.get("matched") == 1,
                                                int(values.get("pid", 0)), values.get("state") == "failed")
+            elif values is not None and values.get("role") == "learner" and values.get("missing_data"):
+                self._learner_lacks(values["missing_data"].split(";"), float(values.get("waiting_data_s", 0.0)))
+
+    def _learner_lacks(self, ids: list[str], waited: float) -> None:
+        """The learner's request has waited `waited` s for these results: after `data_retry` s, the ones held
+        go to it again (each at most once per `data_retry`)."""
+        now = time.monotonic()
+        if not self.data_retry or waited < self.data_retry:
+            return
+        due = [j for j in ids if now - self.asked_again.get(j, -math.inf) >= self.data_retry]
+        sent = self.remote_jobs.resend(due, f"the learner has waited {waited:.0f} s for {len(ids)} results")
+        self.asked_again = {j: t for j, t in self.asked_again.items() if now - t < 10 * self.data_retry}
+        self.asked_again.update((j, now) for j in sent)
 
     def on_command(self, f: dict) -> None:
         cmd = f["command"]
@@ -487,11 +539,13 @@ class EvolutionNode(SerlNode):
             self.remote_jobs.timeout = float(value)
         elif name == "job_retry":
             self.remote_jobs.retry = float(value)
+        elif name == "data_retry":
+            self.data_retry = float(value)
 
     def health(self) -> dict:
         return {"generation": self.trainer.generation, "frames": self.trainer.frames, "workers": ",".join(self.remote_jobs.alive()),
                 "workers_lost": ",".join(self.remote_jobs.lost), "duplicate_results": self.remote_jobs.duplicates,
-                "jobs_resent": self.remote_jobs.resent, "waiting": self.waiting[0],
+                "jobs_resent": self.remote_jobs.resent, "data_resent": self.remote_jobs.data_resent, "waiting": self.waiting[0],
                 "waiting_s": round(time.monotonic() - self.waiting[1], 1) if self.waiting[0] else 0.0}
 
     def shutdown(self) -> None:

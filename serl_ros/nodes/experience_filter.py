@@ -2,6 +2,7 @@
 
 ROS surface (msg_schemas/): subscribes `rollouts` (population kinds: evaluate, opm_basic, opm_opposite);
 publishes `kept` (each accepted trajectory, forwarded) and `filter_decisions`; heartbeat on `/diagnostics`.
+A result it has not decided on may come again from evolution (`data_retry`): the copy replaces the first.
 The rule, and BF (this generation's best evaluated fitness, known once all N evaluations arrived, against
 which its OPM trials are judged too), are `serl_ros.core.experience_filter.ExperienceFilter`, as in serl-train;
 this node only gathers a generation's results off the wire and forwards what the rule keeps.
@@ -26,7 +27,7 @@ class ExperienceFilterNode(SerlNode):
         self.rule = ExperienceFilter(self.cfg.beta, self.cfg.variant_spec.experience_filter)
         self.n = self.cfg.population_size
         self.evaluations: dict[int, dict[int, object]] = {}  # generation → index → result
-        self.waiting_opm: dict[int, list] = {}
+        self.waiting_opm: dict[int, dict[str, object]] = {}  # generation → job id → OPM trial (a copy sent again replaces)
         self.decided: set[str] = set()
         self.send_kept = self.publisher("kept")
         self.send_decisions = self.publisher("filter_decisions")
@@ -69,12 +70,12 @@ class ExperienceFilterNode(SerlNode):
                     results = [self.evaluations[g][i] for i in sorted(self.evaluations[g])]
                     self._forward(results, self.rule.evaluations(g, [x.fitness for x in results])[0], "evaluate", g)
                     self.evaluations = {k: v for k, v in self.evaluations.items() if k > g}
-                    for w in self.waiting_opm.pop(g, []):
+                    for w in self.waiting_opm.pop(g, {}).values():
                         self._forward([w], self.rule.trials(g, [w.fitness]), "opm", g)
             elif g in best:
                 self._forward([r], self.rule.trials(g, [r.fitness]), "opm", g)
             else:
-                self.waiting_opm.setdefault(g, []).append(r)
+                self.waiting_opm.setdefault(g, {})[r.job_id] = r
 
 
 def main(args=None) -> None:  # ends the process (exit_process)

@@ -22,7 +22,7 @@ from .base import SerlNode, wait_until
 from .cores import CoreShare
 from .ids import attempt_of
 from .process import exit_process, run_node
-from .wire import result_from_message
+from .wire import RESENT_BY, result_from_message
 
 
 class LearnerNode(SerlNode):
@@ -73,13 +73,26 @@ class LearnerNode(SerlNode):
         self.checkpoints: dict[str, dict] = {}  # the last checkpoint command's id → its answer
         self.publish_actor(generation=0)
         self.waiting_since, self.idle_since = 0.0, time.monotonic()
+        self.missing: set[str] = set()  # the results the request in hand waits for (heartbeat: missing_data)
         self.state = "ready"
 
     # ------------------------------------------------------------ data in
     def on_rollout(self, h: dict, seg: dict) -> None:
-        if h["kind"] in ("rl", "rl_eval") and self.current(h["job_id"], "rollouts"):
+        jid = h["job_id"]
+        if h["worker"] == RESENT_BY:  # evolution's copy of a result, for the reader that lacks it
             with self.lock:
-                self.rl_results.setdefault(h["job_id"], result_from_message(h, seg))
+                if jid not in self.missing:
+                    return  # (for the filter, or a second copy)
+                self.missing.discard(jid)
+                r = result_from_message(h, seg)
+                if h["kind"] in ("rl", "rl_eval"):
+                    self.rl_results.setdefault(jid, r)
+                else:  # a trajectory the filter kept (the request names it): the filter's copy was lost
+                    self.core.queue_population(r)
+            return self.get_logger().warning(f"took {jid} from evolution (its first copy never came)")
+        if h["kind"] in ("rl", "rl_eval") and self.current(jid, "rollouts"):
+            with self.lock:
+                self.rl_results.setdefault(jid, result_from_message(h, seg))
 
     def on_kept(self, h: dict, seg: dict) -> None:
         if not self.current(h["job_id"], "kept"):
@@ -193,9 +206,10 @@ class LearnerNode(SerlNode):
 
     def _wait_for(self, expect_rl: list[str], expect_kept: list[str]) -> bool:
         def ready() -> bool:
-            with self.lock:
-                return (all(j in self.rl_results or j in self.core.pending_rl for j in expect_rl)
-                        and not self.core.missing(expect_kept))
+            with self.lock:  # what is still missing: the heartbeat names it (evolution sends it again)
+                self.missing = ({j for j in expect_rl if j not in self.rl_results and j not in self.core.pending_rl}
+                                | set(self.core.missing(expect_kept)))
+                return not self.missing
 
         stop = lambda: self._stop.is_set() or self._interrupt.is_set()  # noqa: E731
         self.waiting_since = time.monotonic()  # the heartbeat's waiting_data_s (the coordinator's stall check)
@@ -209,6 +223,8 @@ class LearnerNode(SerlNode):
                         f"kept {self.core.missing(expect_kept)[:5]}")
         finally:
             self.waiting_since = 0.0
+            with self.lock:
+                self.missing = set()
         return True
 
     def _train(self, f: dict) -> None:
@@ -341,6 +357,14 @@ class LearnerNode(SerlNode):
              # long this node has had no request in hand (background updates in async mode count as idle)
              "waiting_data_s": round(now - self.waiting_since, 1) if self.waiting_since else 0.0,
              "idle_s": round(now - self.idle_since, 1) if self.state == "ready" and self.requests.empty() else 0.0}
+        with self.lock:
+            missing = sorted(self.missing)
+        text = ""  # as many as fit the contract's 2,000 characters; the rest once these came
+        for j in missing:
+            if len(text) + len(j) + 1 > 2000:
+                break
+            text = f"{text};{j}" if text else j
+        h["missing_data"] = text
         if self.share is not None:  # async: chunks of updates run at each torch thread count so far
             h["chunks_by_threads"] = " ".join(f"{t}:{c}" for t, c in sorted(self.share.history.items()))
         return h

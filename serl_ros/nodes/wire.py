@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 
+RESENT_BY = "evolution"  # `worker` of a result that evolution sends again to a reader that missed it
+
+
 def rollout_message(result, worker: str) -> tuple[dict, dict]:
     """A JobResult as the `rollouts` / `kept` header and segments (all episodes concatenated)."""
     import numpy as np
