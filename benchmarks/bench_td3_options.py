@@ -211,7 +211,81 @@ class CompiledTD3(TD3):
         return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss}
 
 
-OPTIONS = {"two_networks": TwoNetworkTD3, "manual": ManualTD3, "compiled": CompiledTD3, "inplace_relu": InplaceReluTD3}
+_relu_back = lambda g, out: torch.ops.aten.threshold_backward(g, out, 0.0)  # noqa: E731  (g where out > 0, else 0)
+
+
+class ManualEnsembleTD3(TD3):
+    """The project's update (ensemble critic) with its backward passes written out: no autograd graph, each
+    layer's gradients as one batched product per weight and per input (the twins stacked as in the forward)."""
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self._A, self._At = _linears(self.actor.net), _linears(self.actor_target.net)
+        self._W, self._b = list(self.critic.weights), list(self.critic.biases)
+        self._Wt, self._bt = list(self.critic_target.weights), list(self.critic_target.biases)
+
+    @staticmethod
+    def _ens_fwd(W, b, x, keep: bool):
+        acts = [x]
+        last = len(W) - 1
+        for i in range(last + 1):
+            x = torch.baddbmm(b[i], x, W[i])
+            if i < last:
+                x.relu_()
+                if keep:
+                    acts.append(x)
+        return x, acts
+
+    @torch.no_grad()
+    def update(self, obs, act, rew, next_obs, done):
+        cfg, n = self.cfg, obs.shape[0]
+        noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype, device=act.device)
+        if self._noise_std != 1.0:
+            noise.mul_(self._noise_std)
+        noise.clamp_(-self._noise_clip, self._noise_clip)
+        u, _ = ManualTD3._fwd(self._At, next_obs, False)
+        next_act = torch.tanh(u).mul_(self.max_action).add_(noise).clamp_(-self.max_action, self.max_action)
+        sa2 = torch.cat((next_obs, next_act), 1)
+        tq, _ = self._ens_fwd(self._Wt, self._bt, sa2.expand(2, *sa2.shape), False)
+        y = torch.addcmul(rew, (1.0 - done).mul_(cfg.gamma), torch.minimum(tq[0], tq[1]).squeeze(1)).unsqueeze(1)
+        sa = torch.cat((obs, act), 1)
+        q, acts = self._ens_fwd(self._W, self._b, sa.expand(2, *sa.shape), True)
+        d = q - y  # (2, B, 1)
+        loss = d.pow(2).sum() / n  # the two mse losses, summed
+        g = d.mul_(2.0 / n)
+        for i in range(len(self._W) - 1, -1, -1):
+            self._W[i].grad = torch.bmm(acts[i].transpose(1, 2), g)
+            self._b[i].grad = g.sum(1, keepdim=True)
+            if i > 0:
+                g = _relu_back(torch.bmm(g, self._W[i].transpose(1, 2)), acts[i])
+        self.critic_opt.step()
+        self.total_updates += 1
+        actor_loss = self._nan
+        if self.total_updates % cfg.policy_delay == 0:
+            u, aacts = ManualTD3._fwd(self._A, obs, True)
+            th = torch.tanh(u)
+            x = torch.cat((obs, th * self.max_action), 1)
+            qacts = [x]
+            last = len(self._W) - 1
+            for i in range(last + 1):
+                x = torch.addmm(self._b[i][0], x, self._W[i][0])
+                if i < last:
+                    x.relu_()
+                    qacts.append(x)
+            actor_loss = -x.mean()
+            g = torch.full_like(x, -1.0 / n)
+            for i in range(last, -1, -1):
+                g = g.mm(self._W[i][0].t())
+                if i > 0:
+                    g = _relu_back(g, qacts[i])
+            ManualTD3._bwd(self._A, aacts, g[:, obs.shape[1]:].mul_(1 - th * th).mul_(self.max_action), True, False)
+            self.actor_opt.step()
+            torch._foreach_lerp_(self._tgt, self._src, cfg.tau)
+        return {"critic_loss": loss, "actor_loss": actor_loss}
+
+
+OPTIONS = {"two_networks": TwoNetworkTD3, "manual": ManualTD3, "compiled": CompiledTD3, "inplace_relu": InplaceReluTD3,
+           "manual_ensemble": ManualEnsembleTD3}
 
 
 def _flat(agent: TD3) -> torch.Tensor:

@@ -164,12 +164,16 @@ def antmaze_table(g, envs):
 
 
 def timing_table(g):
-    """Table IX style seconds per 10,000 frames (mean ± std over seeds), with rates and phase shares."""
-    header = ["environment", "algorithm", "seeds", "s / 10k frames", "frames/s", "updates/s (train phase)"] + [f"{p} %" for p in PHASES]
+    """Table IX style seconds per 10,000 frames (mean ± std over seeds), with rates and phase shares, and the
+    TD3 updates per frame and seconds per 1,000 updates: variants that train on a generation's frames at once
+    make more updates per frame than TD3 in a short run (the generation that crosses `learning_starts` is
+    trained on whole), so seconds per frame compare different amounts of work there."""
+    header = ["environment", "algorithm", "seeds", "s / 10k frames", "frames/s", "updates/s (train phase)", "updates / frame",
+              "s / 1k updates"] + [f"{p} %" for p in PHASES]
     rows, recs = [], []
     for e in sorted(g):
         for lab in sorted(g[e], key=_label_order):
-            per10k, fps, ups, shares = [], [], [], []
+            per10k, fps, ups, shares, upf, per1k = [], [], [], [], [], []
             for r in g[e][lab]:
                 wall = _num(r.rows[-1].get("wall_s")) if r.rows else 0.0  # cumulative over the run, kept on resume
                 frames = int(r.rows[-1]["frames"]) if r.rows else 0
@@ -178,7 +182,10 @@ def timing_table(g):
                 per10k.append(wall / frames * 10000)
                 fps.append(frames / wall)
                 t_train = float(np.nansum(r.col("time_train")))
-                ups.append(float(np.nansum(r.col("updates"))) / t_train if t_train > 0 else math.nan)
+                n_updates = float(np.nansum(r.col("updates")))
+                ups.append(n_updates / t_train if t_train > 0 else math.nan)
+                upf.append(n_updates / frames)
+                per1k.append(wall / n_updates * 1000 if n_updates > 0 else math.nan)
                 tot = sum(float(np.nansum(r.col(f"time_{p}"))) for p in PHASES)
                 shares.append([100 * float(np.nansum(r.col(f"time_{p}"))) / tot if tot > 0 else math.nan for p in PHASES])
             if not per10k:
@@ -186,10 +193,11 @@ def timing_table(g):
             sh = np.nanmean(np.array(shares), axis=0)
             spread = f" ± {np.std(per10k):.1f}" if len(per10k) > 1 else ""
             rows.append([e, lab, str(len(per10k)), f"{np.mean(per10k):.1f}{spread}", f"{np.mean(fps):.1f}",
-                         f"{np.nanmean(ups):.1f}"] + [f"{x:.1f}" for x in sh])
+                         f"{np.nanmean(ups):.1f}", f"{np.mean(upf):.3f}", f"{np.nanmean(per1k):.1f}"] + [f"{x:.1f}" for x in sh])
             recs.append({"env": e, "algorithm": lab, "seeds": len(per10k), "s_per_10k_frames": round(float(np.mean(per10k)), 2),
                          "s_per_10k_std": round(float(np.std(per10k)), 2), "frames_per_s": round(float(np.mean(fps)), 2),
-                         "updates_per_s_train": round(float(np.nanmean(ups)), 2),
+                         "updates_per_s_train": round(float(np.nanmean(ups)), 2), "updates_per_frame": round(float(np.mean(upf)), 4),
+                         "s_per_1k_updates": round(float(np.nanmean(per1k)), 2),
                          **{f"share_{p}": round(float(x), 2) for p, x in zip(PHASES, sh)}})
     return header, rows, recs
 

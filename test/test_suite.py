@@ -103,6 +103,8 @@ def test_tables_by_hand(tmp_path):
     # 40 s for 2000 frames: 200 s per 10k frames, 50 frames/s; updates 2 × 100 over 2 × 1 s of train = 100/s
     assert t[("Hopper-v5", "serl_os_ef")]["s_per_10k_frames"] == 200.0 and t[("Hopper-v5", "serl_os_ef")]["frames_per_s"] == 50.0
     assert t[("Hopper-v5", "serl_os_ef")]["updates_per_s_train"] == 100.0
+    # 200 updates over 2000 frames: 0.1 per frame; 40 s for 200 updates: 200 s per 1,000
+    assert t[("Hopper-v5", "serl_os_ef")]["updates_per_frame"] == 0.1 and t[("Hopper-v5", "serl_os_ef")]["s_per_1k_updates"] == 200.0
     assert t[("Hopper-v5", "serl_os_ef")]["share_train"] == 25.0 and t[("Hopper-v5", "serl_os_ef")]["share_evaluate"] == 75.0
     said = write_report(out, out / "report")
     assert "10 finished runs" in said[0]

@@ -137,6 +137,53 @@ def test_policy_delay_actor_and_targets_change_every_second_update():
     assert _same(after2[0], after3[0]) and _same(after2[1], after3[1]) and _same(after2[3], after3[3])
 
 
+def test_the_written_out_gradients_are_autograds():
+    """TD3.update computes its gradients without autograd. The same step done the plain way (autograd on the
+    module's own forward passes: MSE(Q1, y) + MSE(Q2, y), then -mean Q1(s, mu(s)) after the critic's Adam
+    step) gives the same loss, the same gradients of every critic and actor parameter, and the same networks
+    and targets afterwards (three layers, max_action 1.5, policy_delay 1 so that one update does both)."""
+    import copy
+
+    import torch.nn.functional as F
+
+    cfg = TD3Config(hidden=(8, 6), policy_delay=1)
+    agent = TD3(3, 2, 1.5, cfg, seed=4)
+    ref = copy.deepcopy(agent)
+    g = torch.Generator().manual_seed(7)
+    for step in range(3):  # later steps start from moved weights and Adam moments
+        obs, act, rew, next_obs, done = _batch(g)
+        gen = torch.Generator().set_state(agent.generator.get_state())
+        out = agent.update(obs, act, rew, next_obs, done)
+        with torch.no_grad():
+            noise = (torch.randn(act.shape, generator=gen) * 0.2 * 1.5).clamp(-0.5 * 1.5, 0.5 * 1.5)
+            next_act = (ref.actor_target(next_obs) + noise).clamp(-1.5, 1.5)
+            tq1, tq2 = ref.critic_target(next_obs, next_act)
+            y = rew.unsqueeze(1) + 0.99 * (1 - done).unsqueeze(1) * torch.minimum(tq1, tq2)
+        q1, q2 = ref.critic(obs, act)
+        loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+        ref.critic_opt.zero_grad()
+        loss.backward()
+        assert float(out["critic_loss"]) == pytest.approx(float(loss.detach()), rel=1e-5)
+        for mine, theirs in zip(agent.critic.parameters(), ref.critic.parameters()):
+            assert torch.allclose(mine.grad, theirs.grad, rtol=1e-4, atol=1e-6), (step, mine.grad, theirs.grad)
+        ref.critic_opt.step()
+        actor_loss = -ref.critic.q1(obs, ref.actor(obs)).mean()
+        ref.actor_opt.zero_grad()
+        actor_loss.backward(inputs=list(ref.actor.parameters()))
+        assert float(out["actor_loss"]) == pytest.approx(float(actor_loss.detach()), rel=1e-5)
+        for mine, theirs in zip(agent.actor.parameters(), ref.actor.parameters()):
+            assert torch.allclose(mine.grad, theirs.grad, rtol=1e-4, atol=1e-6), (step, mine.grad, theirs.grad)
+        ref.actor_opt.step()
+        with torch.no_grad():
+            for t, src in zip(list(ref.actor_target.parameters()) + list(ref.critic_target.parameters()),
+                              list(ref.actor.parameters()) + list(ref.critic.parameters())):
+                t.mul_(1 - cfg.tau).add_(cfg.tau * src)
+        for m_a, m_r in ((agent.actor, ref.actor), (agent.critic, ref.critic), (agent.actor_target, ref.actor_target),
+                         (agent.critic_target, ref.critic_target)):
+            for x, y_ in zip(m_a.parameters(), m_r.parameters()):
+                assert torch.allclose(x, y_, atol=1e-6), step
+
+
 def test_soft_update_is_tau_theta_plus_one_minus_tau_target():
     # The primitive on a known pair: target 1, source 3, tau 0.005 -> 0.005*3 + 0.995*1 = 1.01.
     t, s = [torch.tensor([1.0])], [torch.tensor([3.0])]

@@ -13,11 +13,13 @@ One update (``TD3.update``), with d = terminated (time-limit truncation is store
         theta' <- tau * theta + (1 - tau) * theta'  for actor and critics.
 
 Speed (see docs/results.md, "The learner near the machine's limit"): the twin critics as one stacked
-ensemble (one batched product per layer for Q1 and Q2, and for their targets), fused Adam (torch's kernel
-through core/adam.py; measured on an earlier CPU: 83 us vs 253 us per critic step for foreach),
-``zero_grad(set_to_none=True)``, soft updates with one ``torch._foreach_lerp_`` call, the actor loss
-back-propagated only into the actor's parameters (``backward(inputs=...)`` skips the critic's weight
-gradients), no ``.item()`` in the update.
+ensemble (one batched product per layer for Q1 and Q2, and for their targets); the gradients of both
+losses written out (no autograd graph: per layer one product for the weights and one for the input, the
+ReLU's backward as ``threshold_backward``, exactly what autograd runs, without its bookkeeping; the actor
+loss's pass through Q1 computes input gradients only); fused Adam (torch's kernel through core/adam.py;
+measured on an earlier CPU: 83 us vs 253 us per critic step for foreach); soft updates with one
+``torch._foreach_lerp_`` call; no ``.item()`` in the update. test_td3.py checks the gradients against
+autograd's on the same losses.
 
 All randomness is explicit: network initialisation from a seed (global RNG untouched) and target
 smoothing noise from the agent's own ``torch.Generator``. This module never imports rclpy.
@@ -32,7 +34,6 @@ from typing import Sequence
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from .adam import Adam
 
@@ -129,11 +130,53 @@ class Critic(nn.Module):
 
 def stacked_mlp(x: torch.Tensor, weights: Sequence[torch.Tensor], biases: Sequence[torch.Tensor]) -> torch.Tensor:
     """E stacked MLPs (Linear, ReLU, ..., Linear) at once: x (E, B, d_in), layer i's ``weights[i]`` (E, d_in,
-    d_out) and ``biases[i]`` (E, 1, d_out); one ``torch.baddbmm`` per layer. The critic's twins and GO's actors."""
+    d_out) and ``biases[i]`` (E, 1, d_out); one ``torch.baddbmm`` per layer (``stacked_linear``). The critic's
+    twins and GO's actors."""
     last = len(weights) - 1
     for i in range(last):
-        x = torch.baddbmm(biases[i], x, weights[i]).relu_()
-    return torch.baddbmm(biases[last], x, weights[last])
+        x = stacked_linear(x, weights[i], biases[i]).relu_()
+    return stacked_linear(x, weights[last], biases[last])
+
+
+def stacked_linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """x (E, B, d_in) @ w (E, d_in, d_out) + b (E, 1, d_out). One ``baddbmm``, except for a single output
+    (the critics' last layer), where MKL's batched product is slow (about 120 us against 11 us for one
+    plain ``addmm`` per member at 256 rows and 2 threads: docs/results.md)."""
+    if w.shape[-1] != 1:
+        return torch.baddbmm(b, x, w)
+    return torch.stack([torch.addmm(b[e], x[e], w[e]) for e in range(w.shape[0])])
+
+
+def _twin_input(obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+    """(obs, act) concatenated, as the (2, B, d) input of the stacked twin critics (a view, not a copy)."""
+    sa = torch.cat((obs, act), dim=1)
+    return sa.expand(2, *sa.shape)
+
+
+def _stacked_forward(weights, biases, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """``stacked_mlp`` keeping each layer's input (for the update's written-out backward)."""
+    acts, last = [x], len(weights) - 1
+    for i in range(last):
+        x = stacked_linear(x, weights[i], biases[i]).relu_()
+        acts.append(x)
+    return stacked_linear(x, weights[last], biases[last]), acts
+
+
+def _mlp_forward(linears: Sequence[nn.Linear], x: torch.Tensor, keep: bool) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """An actor's net (Linear, ReLU, ..., Linear) as addmm products, optionally keeping each layer's input."""
+    acts, last = [x], len(linears) - 1
+    for i, lin in enumerate(linears):
+        x = torch.addmm(lin.bias, x, lin.weight.t())
+        if i < last:
+            x = x.relu_()
+            if keep:
+                acts.append(x)
+    return x, acts
+
+
+def _relu_backward(g: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    """g where the ReLU's output is > 0, else 0: what autograd runs for relu."""
+    return torch.ops.aten.threshold_backward(g, out, 0.0)
 
 
 def stack_weights(*ws: torch.Tensor) -> torch.Tensor:
@@ -253,6 +296,8 @@ class TD3:
         # Source/target lists in matching order for the single foreach lerp of the soft update.
         self._src = self._actor_params + self._critic_params
         self._tgt = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
+        self._A = [m for m in self.actor.net if isinstance(m, nn.Linear)]
+        self._At = [m for m in self.actor_target.net if isinstance(m, nn.Linear)]
         self._noise_std = cfg.policy_noise * self.max_action
         self._noise_clip = cfg.noise_clip * self.max_action
         self._nan = torch.tensor(float("nan"), device=self.device)
@@ -270,33 +315,63 @@ class TD3:
         if rew.ndim != 1 or done.shape != rew.shape:  # a (B, 1) reward would broadcast y to (B, B)
             raise ValueError(f"rew and done must have shape (B,), got {tuple(rew.shape)} and {tuple(done.shape)}")
         with torch.no_grad():
+            n = obs.shape[0]
             noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype, device=act.device)
             if self._noise_std != 1.0:
                 noise.mul_(self._noise_std)
             noise.clamp_(-self._noise_clip, self._noise_clip)
-            next_act = (self.actor_target(next_obs) + noise).clamp_(-self.max_action, self.max_action)
-            tq1, tq2 = self.critic_target(next_obs, next_act)
+            u, _ = _mlp_forward(self._At, next_obs, keep=False)
+            next_act = torch.tanh(u).mul_(self.max_action).add_(noise).clamp_(-self.max_action, self.max_action)
+            tq = stacked_mlp(_twin_input(next_obs, next_act), self.critic_target.weights, self.critic_target.biases)
             not_done_gamma = (1.0 - done).mul_(cfg.gamma)
-            y = torch.addcmul(rew, not_done_gamma, torch.minimum(tq1, tq2).squeeze(1)).unsqueeze(1)
+            y = torch.addcmul(rew, not_done_gamma, torch.minimum(tq[0], tq[1]).squeeze(1)).unsqueeze(1)
 
-        q1, q2 = self.critic(obs, act)
-        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
+            # critic: L = MSE(Q1, y) + MSE(Q2, y); dL/dQk = 2 (Qk - y) / B, back through the stacked layers
+            W, b = list(self.critic.weights), list(self.critic.biases)
+            q, acts = _stacked_forward(W, b, _twin_input(obs, act))
+            d = q - y
+            critic_loss = d.pow(2).sum() / n
+            g = d.mul_(2.0 / n)
+            for i in range(len(W) - 1, -1, -1):
+                if W[i].shape[-1] == 1:  # a single output: plain products per twin (see stacked_linear)
+                    W[i].grad = torch.stack([acts[i][e].t().mm(g[e]) for e in range(2)])
+                    dx = g * W[i].transpose(1, 2)  # (2, B, 1) x (2, 1, d_in): an outer product per twin
+                else:
+                    W[i].grad = torch.bmm(acts[i].transpose(1, 2), g)
+                    dx = torch.bmm(g, W[i].transpose(1, 2)) if i > 0 else None
+                b[i].grad = g.sum(1, keepdim=True)
+                if i > 0:
+                    g = _relu_backward(dx, acts[i])
+            self.critic_opt.step()
 
-        self.total_updates += 1
-        actor_loss = self._nan
-        if self.total_updates % cfg.policy_delay == 0:
-            actor_loss = -self.critic.q1(obs, self.actor(obs)).mean()
-            self.actor_opt.zero_grad(set_to_none=True)
-            # Only the actor's gradients are needed: skip the critic's weight-gradient GEMMs.
-            actor_loss.backward(inputs=self._actor_params)
-            self.actor_opt.step()
-            with torch.no_grad():
+            self.total_updates += 1
+            actor_loss = self._nan
+            if self.total_updates % cfg.policy_delay == 0:
+                # actor: L = -mean Q1(s, mu(s)), mu = max_action tanh(net); Q1's input gradient only
+                u, a_acts = _mlp_forward(self._A, obs, keep=True)
+                th = torch.tanh(u)
+                x = torch.cat((obs, th * self.max_action), dim=1)
+                q_acts = [x]
+                last = len(W) - 1
+                for i in range(last + 1):
+                    x = torch.addmm(b[i][0], x, W[i][0])
+                    if i < last:
+                        q_acts.append(x.relu_())
+                actor_loss = -x.mean()
+                g = torch.full_like(x, -1.0 / n)
+                for i in range(last, -1, -1):
+                    g = g.mm(W[i][0].t())
+                    if i > 0:
+                        g = _relu_backward(g, q_acts[i])
+                g = g[:, obs.shape[1]:].mul_(1.0 - th * th).mul_(self.max_action)  # through max_action tanh
+                for i in range(len(self._A) - 1, -1, -1):
+                    lin = self._A[i]
+                    lin.weight.grad, lin.bias.grad = g.t().mm(a_acts[i]), g.sum(0)
+                    if i > 0:
+                        g = _relu_backward(g.mm(lin.weight), a_acts[i])
+                self.actor_opt.step()
                 torch._foreach_lerp_(self._tgt, self._src, cfg.tau)  # theta' += tau (theta - theta')
-            actor_loss = actor_loss.detach()
-        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss}
+        return {"critic_loss": critic_loss, "actor_loss": actor_loss}
 
     @torch.no_grad()
     def act(self, obs: np.ndarray | torch.Tensor) -> np.ndarray:
