@@ -10,15 +10,18 @@ its median ratio to the project's update per round; the seconds each option's fi
     .venv/bin/python benchmarks/bench_td3_options.py [--threads 2] [--rounds 6] [--seconds 2] [--options ...]
 
 The project's update uses the twin critics as one stacked ensemble (one ``torch.baddbmm`` per layer for Q1
-and Q2 and for their targets; the actor loss through Q1's slice), adopted on 2026-12-17 from this script.
+and Q2 and for their targets; the actor loss through Q1's slice), adopted on 2026-12-17 from this script,
+and, since 2edc2e9, its gradients written out (no autograd) with the critics' single-output layer as a
+plain product per twin.
 Options (experiments, or the code before; docs/results.md says which were adopted):
-- ``two_networks``: the critic as it was before: Q1 and Q2 two separate MLPs (nn.Linear layers).
+- ``autograd``: the project's update before 2edc2e9: the ensemble critic, gradients from autograd.
+- ``two_networks``: the critic as it was before the ensemble: Q1 and Q2 two separate MLPs (nn.Linear layers),
+  autograd.
 - ``manual``: ``two_networks`` without autograd: the forward passes keep their activations and the backward
   passes are written out (``g.t() @ x`` for weights, ``g @ W`` and the ReLU mask for inputs), gradients
   handed to the same fused Adam.
 - ``compiled``: the critic loss and the actor loss each through ``torch.compile`` (inductor: C++/OpenMP
   kernels for the elementwise work, the GEMMs stay MKL's); backward and Adam as the project does them.
-- ``inplace_relu``: the project's networks with ``nn.ReLU(inplace=True)``.
 """
 
 from __future__ import annotations
@@ -88,20 +91,42 @@ class TwoNetworkCritic(nn.Module):
         return self.q1_net(torch.cat((obs, act), 1))
 
 
-class TwoNetworkTD3(_Rewired):
+class AutogradTD3(TD3):
+    """The project's update before 2edc2e9: the same ensemble critic, its gradients from autograd."""
+
+    def update(self, obs, act, rew, next_obs, done):
+        cfg = self.cfg
+        with torch.no_grad():
+            noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype, device=act.device)
+            if self._noise_std != 1.0:
+                noise.mul_(self._noise_std)
+            noise.clamp_(-self._noise_clip, self._noise_clip)
+            next_act = (self.actor_target(next_obs) + noise).clamp_(-self.max_action, self.max_action)
+            tq1, tq2 = self.critic_target(next_obs, next_act)
+            y = torch.addcmul(rew, (1.0 - done).mul_(cfg.gamma), torch.minimum(tq1, tq2).squeeze(1)).unsqueeze(1)
+        q1, q2 = self.critic(obs, act)
+        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        self.total_updates += 1
+        actor_loss = self._nan
+        if self.total_updates % cfg.policy_delay == 0:
+            actor_loss = -self.critic.q1(obs, self.actor(obs)).mean()
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward(inputs=self._actor_params)
+            self.actor_opt.step()
+            with torch.no_grad():
+                torch._foreach_lerp_(self._tgt, self._src, cfg.tau)
+            actor_loss = actor_loss.detach()
+        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss}
+
+
+class TwoNetworkTD3(AutogradTD3, _Rewired):
     def __init__(self, *a, **k):
         super().__init__(*a, **k)
         self.critic = TwoNetworkCritic(self.critic)
         self._rewire()
-
-
-class InplaceReluTD3(TD3):
-    def __init__(self, *a, **k):
-        super().__init__(*a, **k)
-        for net in (self.actor, self.actor_target, self.critic, self.critic_target):
-            for m in net.modules():
-                if isinstance(m, nn.ReLU):
-                    m.inplace = True
 
 
 class ManualTD3(TwoNetworkTD3):
@@ -211,81 +236,7 @@ class CompiledTD3(TD3):
         return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss}
 
 
-_relu_back = lambda g, out: torch.ops.aten.threshold_backward(g, out, 0.0)  # noqa: E731  (g where out > 0, else 0)
-
-
-class ManualEnsembleTD3(TD3):
-    """The project's update (ensemble critic) with its backward passes written out: no autograd graph, each
-    layer's gradients as one batched product per weight and per input (the twins stacked as in the forward)."""
-
-    def __init__(self, *a, **k):
-        super().__init__(*a, **k)
-        self._A, self._At = _linears(self.actor.net), _linears(self.actor_target.net)
-        self._W, self._b = list(self.critic.weights), list(self.critic.biases)
-        self._Wt, self._bt = list(self.critic_target.weights), list(self.critic_target.biases)
-
-    @staticmethod
-    def _ens_fwd(W, b, x, keep: bool):
-        acts = [x]
-        last = len(W) - 1
-        for i in range(last + 1):
-            x = torch.baddbmm(b[i], x, W[i])
-            if i < last:
-                x.relu_()
-                if keep:
-                    acts.append(x)
-        return x, acts
-
-    @torch.no_grad()
-    def update(self, obs, act, rew, next_obs, done):
-        cfg, n = self.cfg, obs.shape[0]
-        noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype, device=act.device)
-        if self._noise_std != 1.0:
-            noise.mul_(self._noise_std)
-        noise.clamp_(-self._noise_clip, self._noise_clip)
-        u, _ = ManualTD3._fwd(self._At, next_obs, False)
-        next_act = torch.tanh(u).mul_(self.max_action).add_(noise).clamp_(-self.max_action, self.max_action)
-        sa2 = torch.cat((next_obs, next_act), 1)
-        tq, _ = self._ens_fwd(self._Wt, self._bt, sa2.expand(2, *sa2.shape), False)
-        y = torch.addcmul(rew, (1.0 - done).mul_(cfg.gamma), torch.minimum(tq[0], tq[1]).squeeze(1)).unsqueeze(1)
-        sa = torch.cat((obs, act), 1)
-        q, acts = self._ens_fwd(self._W, self._b, sa.expand(2, *sa.shape), True)
-        d = q - y  # (2, B, 1)
-        loss = d.pow(2).sum() / n  # the two mse losses, summed
-        g = d.mul_(2.0 / n)
-        for i in range(len(self._W) - 1, -1, -1):
-            self._W[i].grad = torch.bmm(acts[i].transpose(1, 2), g)
-            self._b[i].grad = g.sum(1, keepdim=True)
-            if i > 0:
-                g = _relu_back(torch.bmm(g, self._W[i].transpose(1, 2)), acts[i])
-        self.critic_opt.step()
-        self.total_updates += 1
-        actor_loss = self._nan
-        if self.total_updates % cfg.policy_delay == 0:
-            u, aacts = ManualTD3._fwd(self._A, obs, True)
-            th = torch.tanh(u)
-            x = torch.cat((obs, th * self.max_action), 1)
-            qacts = [x]
-            last = len(self._W) - 1
-            for i in range(last + 1):
-                x = torch.addmm(self._b[i][0], x, self._W[i][0])
-                if i < last:
-                    x.relu_()
-                    qacts.append(x)
-            actor_loss = -x.mean()
-            g = torch.full_like(x, -1.0 / n)
-            for i in range(last, -1, -1):
-                g = g.mm(self._W[i][0].t())
-                if i > 0:
-                    g = _relu_back(g, qacts[i])
-            ManualTD3._bwd(self._A, aacts, g[:, obs.shape[1]:].mul_(1 - th * th).mul_(self.max_action), True, False)
-            self.actor_opt.step()
-            torch._foreach_lerp_(self._tgt, self._src, cfg.tau)
-        return {"critic_loss": loss, "actor_loss": actor_loss}
-
-
-OPTIONS = {"two_networks": TwoNetworkTD3, "manual": ManualTD3, "compiled": CompiledTD3, "inplace_relu": InplaceReluTD3,
-           "manual_ensemble": ManualEnsembleTD3}
+OPTIONS = {"autograd": AutogradTD3, "two_networks": TwoNetworkTD3, "manual": ManualTD3, "compiled": CompiledTD3}
 
 
 def _flat(agent: TD3) -> torch.Tensor:
