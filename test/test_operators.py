@@ -140,6 +140,32 @@ def test_gradient_operator_first_step_moves_every_weight_by_lr_uphill():
     torch.testing.assert_close(delta[big], 0.01 * grad[big].sign(), rtol=0, atol=1e-6)
 
 
+def test_gradient_operator_steps_are_autograds():
+    """GO writes its gradients out (no autograd). Five steps of it end where five steps done the plain way end:
+    autograd on -mean Q1(s, actor(s)) through the modules' own forward passes, the same fused Adam, the same
+    states (two hidden layers, max_action 1.5); the returned mean Q1 is the last step's."""
+    import copy
+
+    from serl_ros.core.adam import Adam
+
+    critic = make_critic(5, 2, (16, 12), seed=1)
+    actor = make_actor(5, 2, 1.5, (16, 12), seed=3)
+    ref = copy.deepcopy(actor)
+    draws = torch.randn(5, 32, 5, generator=torch.Generator().manual_seed(4))
+    it = iter(draws)
+    (q,) = gradient_optimize([actor], critic, lambda n: next(it)[:n], steps=5, lr=1e-2, batch=32)
+    opt = Adam(ref.parameters(), lr=1e-2, fused=True)
+    for s in draws:
+        q_ref = critic.q1(s, ref(s)).mean()
+        opt.zero_grad()
+        (-q_ref).backward(inputs=list(ref.parameters()))
+        opt.step()
+    assert q == pytest.approx(float(q_ref.detach()), rel=1e-5)
+    for p, t in zip(actor.parameters(), ref.parameters()):
+        torch.testing.assert_close(p, t, rtol=1e-5, atol=1e-6)
+    assert (parameters_to_vector(actor.parameters()) - parameters_to_vector(make_actor(5, 2, 1.5, (16, 12), seed=3).parameters())).abs().max() > 1e-2
+
+
 def test_gradient_operator_on_k_actors_at_once_is_each_on_its_own_rows():
     """GO on K actors stacked into one ensemble: actor k takes rows k·B ... (k+1)·B − 1 of each step's draw and
     ends where GO on it alone, fed those rows, ends (to float rounding); K = 1 draws as one actor does."""

@@ -18,7 +18,7 @@ import torch
 from torch.nn.utils import parameters_to_vector
 
 from .adam import Adam
-from .td3 import stack_biases, stack_weights, stacked_mlp
+from .td3 import stack_biases, stack_weights
 
 
 # ----------------------------------------------------------------------------- OPM
@@ -135,32 +135,66 @@ def gradient_optimize(
     is the sum over actors of −mean Q1, so each actor's gradient is its own. Each step draws K·batch states with
     one call of `sample_states` (actor k takes rows k·batch ... (k+1)·batch−1; with K = 1 the draws of a
     one-actor operator). A fresh Adam (fused) per application; the critic is not changed (only the actors'
-    gradients are computed). Returns each actor's last mean Q1 (nan when steps = 0)."""
+    gradients are computed). The gradients are written out, as in TD3.update (no autograd graph; the output
+    layer's weight kept as nn.Linear holds it, the layout MKL's batched products with few columns are fast
+    at); test_operators.py checks them against autograd's. Returns each actor's last mean Q1 (nan when steps = 0)."""
     actors = list(actors)
     if steps == 0 or not actors:
         return [float("nan")] * len(actors)
     linears = [[m for m in a.net if isinstance(m, torch.nn.Linear)] for a in actors]
     n = len(linears[0])
     with torch.no_grad():
-        weights = [stack_weights(*(lin[i].weight for lin in linears)).requires_grad_() for i in range(n)]
-        biases = [stack_biases(*(lin[i].bias for lin in linears)).requires_grad_() for i in range(n)]
+        # hidden layers (K, d_in, d_out); the output layer as nn.Linear holds it, (K, d_out, d_in), used
+        # transposed: with a few outputs MKL's batched products are several times faster that way round
+        weights = [stack_weights(*(lin[i].weight for lin in linears)) for i in range(n - 1)]
+        weights.append(torch.stack([lin[-1].weight for lin in linears]))
+        biases = [stack_biases(*(lin[i].bias for lin in linears)) for i in range(n)]
     params = [p for pair in zip(weights, biases) for p in pair]
     opt = Adam(params, lr=lr, fused=True)
     k, max_action = len(actors), float(actors[0].max_action)
+    W, b = list(critic.weights), list(critic.biases)  # Q1 is slice 0 of the ensemble (core/td3.py's Critic)
     q = torch.full((k,), float("nan"))
-    for _ in range(steps):
-        s = sample_states(k * batch)
-        a = max_action * torch.tanh(stacked_mlp(s.view(k, batch, -1), weights, biases))  # Actor.forward, K at once
-        q = critic.q1(s, a.reshape(k * batch, -1)).view(k, batch).mean(dim=1)
-        opt.zero_grad(set_to_none=True)
-        torch.autograd.backward(-q.sum(), inputs=params)
-        opt.step()
     with torch.no_grad():
+        for _ in range(steps):
+            s = sample_states(k * batch)
+            # the actors, K at once (Actor.forward), keeping each layer's input
+            x, acts = s.view(k, batch, -1), []
+            for i in range(n):
+                acts.append(x)
+                x = torch.baddbmm(biases[i], x, weights[i] if i < n - 1 else weights[i].transpose(1, 2))
+                if i < n - 1:
+                    x = x.relu_()
+            th = torch.tanh(x)
+            # Q1 on the K batches as one; loss = sum over actors of -mean Q1, so dL/dQ1 = -1/batch per row
+            y = torch.cat((s, (th * max_action).reshape(k * batch, -1)), dim=1)
+            q_acts = [y]
+            for i in range(len(W)):
+                y = torch.addmm(b[i][0], y, W[i][0])
+                if i < len(W) - 1:
+                    q_acts.append(y.relu_())
+            q = y.view(k, batch).mean(dim=1)
+            g = torch.full_like(y, -1.0 / batch)
+            for i in range(len(W) - 1, -1, -1):  # Q1's input gradient only (the critic is not changed)
+                g = g.mm(W[i][0].t())
+                if i > 0:
+                    g = torch.ops.aten.threshold_backward(g, q_acts[i], 0.0)
+            g = g[:, s.shape[1]:].reshape(k, batch, -1).mul_(1.0 - th * th).mul_(max_action)  # through tanh
+            for i in range(n - 1, -1, -1):  # the actors' gradients, as autograd computes them
+                if i == n - 1:
+                    weights[i].grad = torch.bmm(g.transpose(1, 2), acts[i])  # (K, d_out, d_in)
+                    dx = torch.bmm(g, weights[i])
+                else:
+                    weights[i].grad = torch.bmm(acts[i].transpose(1, 2), g)
+                    dx = torch.bmm(g, weights[i].transpose(1, 2)) if i > 0 else None
+                biases[i].grad = g.sum(1, keepdim=True)
+                if i > 0:
+                    g = torch.ops.aten.threshold_backward(dx, acts[i], 0.0)
+            opt.step()
         for j, lin in enumerate(linears):
             for i in range(n):
-                lin[i].weight.copy_(weights[i][j].t())
+                lin[i].weight.copy_(weights[i][j] if i == n - 1 else weights[i][j].t())
                 lin[i].bias.copy_(biases[i][j, 0])
-    return [float(v) for v in q.detach()]
+    return [float(v) for v in q]
 
 
 # ----------------------------------------------------------------------------- PDERL's distillation crossover
