@@ -12,13 +12,16 @@ within 1e-5 of each other after the steps.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import sys
 import time
 
 import torch
 
-from serl_ros.core.operators import gradient_optimize
-from serl_ros.core.td3 import make_actor, make_critic
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from serl_ros.core.operators import gradient_optimize  # noqa: E402
+from serl_ros.core.td3 import make_actor, make_critic  # noqa: E402
 
 
 def _actors(k: int, obs: int, act: int) -> list:
