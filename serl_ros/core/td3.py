@@ -130,8 +130,8 @@ class Critic(nn.Module):
 
 def stacked_mlp(x: torch.Tensor, weights: Sequence[torch.Tensor], biases: Sequence[torch.Tensor]) -> torch.Tensor:
     """E stacked MLPs (Linear, ReLU, ..., Linear) at once: x (E, B, d_in), layer i's ``weights[i]`` (E, d_in,
-    d_out) and ``biases[i]`` (E, 1, d_out); one ``torch.baddbmm`` per layer (``stacked_linear``). The critic's
-    twins and GO's actors."""
+    d_out) and ``biases[i]`` (E, 1, d_out); one ``torch.baddbmm`` per layer (``stacked_linear``): the critic's
+    twins (GO stacks its actors in core/operators.py, with the output layer in nn.Linear's layout)."""
     last = len(weights) - 1
     for i in range(last):
         x = stacked_linear(x, weights[i], biases[i]).relu_()
