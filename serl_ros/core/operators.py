@@ -18,7 +18,7 @@ import torch
 from torch.nn.utils import parameters_to_vector
 
 from .adam import Adam
-from .td3 import stack_biases, stack_weights
+from .td3 import q1_and_input_gradient, relu_backward, stack_biases, stack_weights
 
 
 # ----------------------------------------------------------------------------- OPM
@@ -152,7 +152,6 @@ def gradient_optimize(
     params = [p for pair in zip(weights, biases) for p in pair]
     opt = Adam(params, lr=lr, fused=True)
     k, max_action = len(actors), float(actors[0].max_action)
-    W, b = list(critic.weights), list(critic.biases)  # Q1 is slice 0 of the ensemble (core/td3.py's Critic)
     q = torch.full((k,), float("nan"))
     with torch.no_grad():
         for _ in range(steps):
@@ -166,18 +165,8 @@ def gradient_optimize(
                     x = x.relu_()
             th = torch.tanh(x)
             # Q1 on the K batches as one; loss = sum over actors of -mean Q1, so dL/dQ1 = -1/batch per row
-            y = torch.cat((s, (th * max_action).reshape(k * batch, -1)), dim=1)
-            q_acts = [y]
-            for i in range(len(W)):
-                y = torch.addmm(b[i][0], y, W[i][0])
-                if i < len(W) - 1:
-                    q_acts.append(y.relu_())
+            y, g = q1_and_input_gradient(critic, torch.cat((s, (th * max_action).reshape(k * batch, -1)), dim=1), -1.0 / batch)
             q = y.view(k, batch).mean(dim=1)
-            g = torch.full_like(y, -1.0 / batch)
-            for i in range(len(W) - 1, -1, -1):  # Q1's input gradient only (the critic is not changed)
-                g = g.mm(W[i][0].t())
-                if i > 0:
-                    g = torch.ops.aten.threshold_backward(g, q_acts[i], 0.0)
             g = g[:, s.shape[1]:].reshape(k, batch, -1).mul_(1.0 - th * th).mul_(max_action)  # through tanh
             for i in range(n - 1, -1, -1):  # the actors' gradients, as autograd computes them
                 if i == n - 1:
@@ -188,7 +177,7 @@ def gradient_optimize(
                     dx = torch.bmm(g, weights[i].transpose(1, 2)) if i > 0 else None
                 biases[i].grad = g.sum(1, keepdim=True)
                 if i > 0:
-                    g = torch.ops.aten.threshold_backward(dx, acts[i], 0.0)
+                    g = relu_backward(dx, acts[i])
             opt.step()
         for j, lin in enumerate(linears):
             for i in range(n):

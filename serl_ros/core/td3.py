@@ -174,9 +174,26 @@ def _mlp_forward(linears: Sequence[nn.Linear], x: torch.Tensor, keep: bool) -> t
     return x, acts
 
 
-def _relu_backward(g: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+def relu_backward(g: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
     """g where the ReLU's output is > 0, else 0: what autograd runs for relu."""
     return torch.ops.aten.threshold_backward(g, out, 0.0)
+
+
+def q1_and_input_gradient(critic: "Critic", sa: torch.Tensor, dq: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Q1(sa) (rows, 1) and the gradient of Σ dq·Q1 with respect to sa (rows, obs_dim + act_dim), the critic's
+    weights left alone: the actor loss's pass (TD3's policy step, dq = -1/B) and GO's (dq = -1/batch)."""
+    W, b = critic.weights, critic.biases
+    x, acts, last = sa, [], len(W) - 1
+    for i in range(last + 1):
+        x = torch.addmm(b[i][0], x, W[i][0])
+        if i < last:
+            acts.append(x.relu_())
+    g = torch.full_like(x, dq)
+    for i in range(last, -1, -1):
+        g = g.mm(W[i][0].t())
+        if i > 0:
+            g = relu_backward(g, acts[i - 1])
+    return x, g
 
 
 def stack_weights(*ws: torch.Tensor) -> torch.Tensor:
@@ -341,7 +358,7 @@ class TD3:
                     dx = torch.bmm(g, W[i].transpose(1, 2)) if i > 0 else None
                 b[i].grad = g.sum(1, keepdim=True)
                 if i > 0:
-                    g = _relu_backward(dx, acts[i])
+                    g = relu_backward(dx, acts[i])
             self.critic_opt.step()
 
             self.total_updates += 1
@@ -350,25 +367,14 @@ class TD3:
                 # actor: L = -mean Q1(s, mu(s)), mu = max_action tanh(net); Q1's input gradient only
                 u, a_acts = _mlp_forward(self._A, obs, keep=True)
                 th = torch.tanh(u)
-                x = torch.cat((obs, th * self.max_action), dim=1)
-                q_acts = [x]
-                last = len(W) - 1
-                for i in range(last + 1):
-                    x = torch.addmm(b[i][0], x, W[i][0])
-                    if i < last:
-                        q_acts.append(x.relu_())
-                actor_loss = -x.mean()
-                g = torch.full_like(x, -1.0 / n)
-                for i in range(last, -1, -1):
-                    g = g.mm(W[i][0].t())
-                    if i > 0:
-                        g = _relu_backward(g, q_acts[i])
+                q, g = q1_and_input_gradient(self.critic, torch.cat((obs, th * self.max_action), dim=1), -1.0 / n)
+                actor_loss = -q.mean()
                 g = g[:, obs.shape[1]:].mul_(1.0 - th * th).mul_(self.max_action)  # through max_action tanh
                 for i in range(len(self._A) - 1, -1, -1):
                     lin = self._A[i]
                     lin.weight.grad, lin.bias.grad = g.t().mm(a_acts[i]), g.sum(0)
                     if i > 0:
-                        g = _relu_backward(g.mm(lin.weight), a_acts[i])
+                        g = relu_backward(g.mm(lin.weight), a_acts[i])
                 self.actor_opt.step()
                 torch._foreach_lerp_(self._tgt, self._src, cfg.tau)  # theta' += tau (theta - theta')
         return {"critic_loss": critic_loss, "actor_loss": actor_loss}
