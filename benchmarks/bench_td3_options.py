@@ -20,8 +20,10 @@ Options (experiments, or the code before; docs/results.md says which were adopte
 - ``manual``: ``two_networks`` without autograd: the forward passes keep their activations and the backward
   passes are written out (``g.t() @ x`` for weights, ``g @ W`` and the ReLU mask for inputs), gradients
   handed to the same fused Adam.
-- ``compiled``: the critic loss and the actor loss each through ``torch.compile`` (inductor: C++/OpenMP
-  kernels for the elementwise work, the GEMMs stay MKL's); backward and Adam as the project does them.
+- ``compiled``: the project's update with its two written-out gradient functions (``critic_gradients``,
+  ``actor_gradients``) through ``torch.compile`` (inductor: C++/OpenMP kernels for the elementwise work, the
+  GEMMs stay MKL's); noise, Adam and the soft update as the project's. (Before this session's refactor the
+  option compiled the autograd losses.)
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ import torch.nn.functional as F  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from serl_ros.core.buffers import ReplayBuffer  # noqa: E402
-from serl_ros.core.td3 import TD3, TD3Config, _adam, _frozen_copy  # noqa: E402
+from serl_ros.core.td3 import TD3, TD3Config, _adam, _frozen_copy, actor_gradients, critic_gradients  # noqa: E402
 
 OBS, ACT, MAX_A, BATCH = 11, 3, 1.0, 256
 
@@ -198,42 +200,14 @@ class ManualTD3(TwoNetworkTD3):
 
 
 class CompiledTD3(TD3):
-    """The critic loss and the actor loss compiled by torch.compile; backward and Adam as the project's."""
+    """The project's update with its two gradient functions (core/td3.py's ``critic_gradients`` and
+    ``actor_gradients``, pure functions of tensors) through torch.compile; noise, Adam and the soft update as
+    the project's."""
 
     def __init__(self, *a, **k):
         super().__init__(*a, **k)
-        self._closs = torch.compile(self._critic_loss, dynamic=False)
-        self._aloss = torch.compile(self._actor_loss, dynamic=False)
-
-    def _critic_loss(self, obs, act, rew, next_obs, done, noise):
-        with torch.no_grad():
-            noise = noise.mul(self._noise_std).clamp(-self._noise_clip, self._noise_clip)
-            next_act = (self.actor_target(next_obs) + noise).clamp(-self.max_action, self.max_action)
-            tq1, tq2 = self.critic_target(next_obs, next_act)
-            y = torch.addcmul(rew, (1.0 - done) * self.cfg.gamma, torch.minimum(tq1, tq2).squeeze(1)).unsqueeze(1)
-        q1, q2 = self.critic(obs, act)
-        return F.mse_loss(q1, y) + F.mse_loss(q2, y)
-
-    def _actor_loss(self, obs):
-        return -self.critic.q1(obs, self.actor(obs)).mean()
-
-    def update(self, obs, act, rew, next_obs, done):
-        noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype, device=act.device)
-        critic_loss = self._closs(obs, act, rew, next_obs, done, noise)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
-        self.total_updates += 1
-        actor_loss = self._nan
-        if self.total_updates % self.cfg.policy_delay == 0:
-            actor_loss = self._aloss(obs)
-            self.actor_opt.zero_grad(set_to_none=True)
-            actor_loss.backward(inputs=self._actor_params)
-            self.actor_opt.step()
-            with torch.no_grad():
-                torch._foreach_lerp_(self._tgt, self._src, self.cfg.tau)
-            actor_loss = actor_loss.detach()
-        return {"critic_loss": critic_loss.detach(), "actor_loss": actor_loss}
+        self._critic_gradients = torch.compile(critic_gradients, dynamic=False, fullgraph=True)
+        self._actor_gradients = torch.compile(actor_gradients, dynamic=False, fullgraph=True)
 
 
 OPTIONS = {"autograd": AutogradTD3, "two_networks": TwoNetworkTD3, "manual": ManualTD3, "compiled": CompiledTD3}

@@ -153,6 +153,7 @@ def gradient_optimize(
     opt = Adam(params, lr=lr, fused=True)
     k, max_action = len(actors), float(actors[0].max_action)
     q = torch.full((k,), float("nan"))
+    qw, qb = [w.detach() for w in critic.weights], [x.detach() for x in critic.biases]
     with torch.no_grad():
         for _ in range(steps):
             s = sample_states(k * batch)
@@ -165,7 +166,7 @@ def gradient_optimize(
                     x = x.relu_()
             th = torch.tanh(x)
             # Q1 on the K batches as one; loss = sum over actors of -mean Q1, so dL/dQ1 = -1/batch per row
-            y, g = q1_and_input_gradient(critic, torch.cat((s, (th * max_action).reshape(k * batch, -1)), dim=1), -1.0 / batch)
+            y, g = q1_and_input_gradient(qw, qb, torch.cat((s, (th * max_action).reshape(k * batch, -1)), dim=1), -1.0 / batch)
             q = y.view(k, batch).mean(dim=1)
             g = g[:, s.shape[1]:].reshape(k, batch, -1).mul_(1.0 - th * th).mul_(max_action)  # through tanh
             for i in range(n - 1, -1, -1):  # the actors' gradients, as autograd computes them

@@ -162,11 +162,13 @@ def _stacked_forward(weights, biases, x: torch.Tensor) -> tuple[torch.Tensor, li
     return stacked_linear(x, weights[last], biases[last]), acts
 
 
-def _mlp_forward(linears: Sequence[nn.Linear], x: torch.Tensor, keep: bool) -> tuple[torch.Tensor, list[torch.Tensor]]:
-    """An actor's net (Linear, ReLU, ..., Linear) as addmm products, optionally keeping each layer's input."""
-    acts, last = [x], len(linears) - 1
-    for i, lin in enumerate(linears):
-        x = torch.addmm(lin.bias, x, lin.weight.t())
+def _mlp_forward(layers: Sequence[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor,
+                 keep: bool) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """An actor's net (Linear, ReLU, ..., Linear) as addmm products, its layers given as nn.Linear's (weight
+    (d_out, d_in), bias) pairs, optionally keeping each layer's input."""
+    acts, last = [x], len(layers) - 1
+    for i, (w, b) in enumerate(layers):
+        x = torch.addmm(b, x, w.t())
         if i < last:
             x = x.relu_()
             if keep:
@@ -179,21 +181,84 @@ def relu_backward(g: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
     return torch.ops.aten.threshold_backward(g, out, 0.0)
 
 
-def q1_and_input_gradient(critic: "Critic", sa: torch.Tensor, dq: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Q1(sa) (rows, 1) and the gradient of Σ dq·Q1 with respect to sa (rows, obs_dim + act_dim), the critic's
-    weights left alone: the actor loss's pass (TD3's policy step, dq = -1/B) and GO's (dq = -1/batch)."""
-    W, b = critic.weights, critic.biases
+def q1_and_input_gradient(weights: Sequence[torch.Tensor], biases: Sequence[torch.Tensor], sa: torch.Tensor,
+                          dq: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Q1(sa) (rows, 1) and the gradient of Σ dq·Q1 with respect to sa (rows, obs_dim + act_dim), the critic
+    (a ``Critic``'s stacked ``weights`` and ``biases``) left alone: the actor loss's pass (TD3's policy step,
+    dq = -1/B) and GO's (dq = -1/batch)."""
+    W, b = weights, biases
     x, acts, last = sa, [], len(W) - 1
     for i in range(last + 1):
         x = torch.addmm(b[i][0], x, W[i][0])
         if i < last:
             acts.append(x.relu_())
-    g = torch.full_like(x, dq)
-    for i in range(last, -1, -1):
+    # dL/dQ1 = dq on every row: through the single-output layer that is dq·w on every row (what g.mm(w) of a
+    # constant column gives, without the product)
+    g = relu_backward((W[last][0].t() * dq).expand(x.shape[0], -1), acts[last - 1]) if last > 0 else None
+    for i in range(last - 1, -1, -1):
         g = g.mm(W[i][0].t())
         if i > 0:
             g = relu_backward(g, acts[i - 1])
+    if g is None:  # no hidden layer
+        g = (W[0][0].t() * dq).repeat(x.shape[0], 1)
     return x, g
+
+
+def critic_gradients(obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor, next_obs: torch.Tensor,
+                     done: torch.Tensor, noise: torch.Tensor, actor_target: Sequence[tuple[torch.Tensor, torch.Tensor]],
+                     target_weights: Sequence[torch.Tensor], target_biases: Sequence[torch.Tensor],
+                     weights: Sequence[torch.Tensor], biases: Sequence[torch.Tensor], gamma: float,
+                     max_action: float) -> tuple[torch.Tensor, list[torch.Tensor], list[torch.Tensor]]:
+    """TD3's critic step without its optimizer: the loss MSE(Q1, y) + MSE(Q2, y) and its gradients with respect
+    to the stacked critic's weights and biases (lists in layer order), y from the target actor (nn.Linear
+    (weight, bias) pairs, `noise` already clipped) and the target critic. A pure function of its tensors (the
+    same code runs eagerly and, in benchmarks/bench_td3_options.py, through torch.compile)."""
+    n = obs.shape[0]
+    u, _ = _mlp_forward(actor_target, next_obs, keep=False)
+    next_act = torch.tanh(u).mul_(max_action).add_(noise).clamp_(-max_action, max_action)
+    tq = stacked_mlp(_twin_input(next_obs, next_act), target_weights, target_biases)
+    not_done_gamma = (1.0 - done).mul_(gamma)
+    y = torch.addcmul(rew, not_done_gamma, torch.minimum(tq[0], tq[1]).squeeze(1)).unsqueeze(1)
+    # L = MSE(Q1, y) + MSE(Q2, y); dL/dQk = 2 (Qk - y) / B, back through the stacked layers
+    W, b = weights, biases
+    q, acts = _stacked_forward(W, b, _twin_input(obs, act))
+    d = q - y
+    loss = d.pow(2).sum() / n
+    g = d.mul_(2.0 / n)
+    gw: list[torch.Tensor] = [g] * len(W)
+    gb: list[torch.Tensor] = [g] * len(W)
+    for i in range(len(W) - 1, -1, -1):
+        if W[i].shape[-1] == 1:  # a single output: plain products per twin (see stacked_linear)
+            gw[i] = torch.stack([acts[i][e].t().mm(g[e]) for e in range(2)])
+            dx = g * W[i].transpose(1, 2)  # (2, B, 1) x (2, 1, d_in): an outer product per twin
+        else:
+            gw[i] = torch.bmm(acts[i].transpose(1, 2), g)
+            dx = torch.bmm(g, W[i].transpose(1, 2)) if i > 0 else g
+        gb[i] = g.sum(1, keepdim=True)
+        if i > 0:
+            g = relu_backward(dx, acts[i])
+    return loss, gw, gb
+
+
+def actor_gradients(obs: torch.Tensor, actor: Sequence[tuple[torch.Tensor, torch.Tensor]],
+                    weights: Sequence[torch.Tensor], biases: Sequence[torch.Tensor],
+                    max_action: float) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]]]:
+    """TD3's policy step without its optimizer: the loss -mean Q1(s, μ(s)), μ = max_action tanh(net), and its
+    gradients with respect to the actor's (weight, bias) pairs; Q1 from the stacked critic, whose input
+    gradient only is computed. Pure, like ``critic_gradients``."""
+    n = obs.shape[0]
+    u, a_acts = _mlp_forward(actor, obs, keep=True)
+    th = torch.tanh(u)
+    q, g = q1_and_input_gradient(weights, biases, torch.cat((obs, th * max_action), dim=1), -1.0 / n)
+    loss = -q.mean()
+    g = g[:, obs.shape[1]:].mul_(1.0 - th * th).mul_(max_action)  # through max_action tanh
+    grads: list[tuple[torch.Tensor, torch.Tensor]] = [(g, g)] * len(actor)
+    for i in range(len(actor) - 1, -1, -1):
+        w = actor[i][0]
+        grads[i] = (g.t().mm(a_acts[i]), g.sum(0))
+        if i > 0:
+            g = relu_backward(g.mm(w), a_acts[i])
+    return loss, grads
 
 
 def stack_weights(*ws: torch.Tensor) -> torch.Tensor:
@@ -313,8 +378,15 @@ class TD3:
         # Source/target lists in matching order for the single foreach lerp of the soft update.
         self._src = self._actor_params + self._critic_params
         self._tgt = list(self.actor_target.parameters()) + list(self.critic_target.parameters())
-        self._A = [m for m in self.actor.net if isinstance(m, nn.Linear)]
-        self._At = [m for m in self.actor_target.net if isinstance(m, nn.Linear)]
+        # the networks' tensors as the gradient functions take them (detached views of the parameters: the
+        # optimizers and loads change them in place)
+        self._A_modules = [m for m in self.actor.net if isinstance(m, nn.Linear)]
+        self._A = [(m.weight.detach(), m.bias.detach()) for m in self._A_modules]
+        self._At = [(m.weight.detach(), m.bias.detach()) for m in self.actor_target.net if isinstance(m, nn.Linear)]
+        self._W, self._b = [w.detach() for w in self.critic.weights], [x.detach() for x in self.critic.biases]
+        self._TW = [w.detach() for w in self.critic_target.weights]
+        self._Tb = [x.detach() for x in self.critic_target.biases]
+        self._critic_gradients, self._actor_gradients = critic_gradients, actor_gradients  # (benchmarks swap them)
         self._noise_std = cfg.policy_noise * self.max_action
         self._noise_clip = cfg.noise_clip * self.max_action
         self._nan = torch.tensor(float("nan"), device=self.device)
@@ -332,49 +404,22 @@ class TD3:
         if rew.ndim != 1 or done.shape != rew.shape:  # a (B, 1) reward would broadcast y to (B, B)
             raise ValueError(f"rew and done must have shape (B,), got {tuple(rew.shape)} and {tuple(done.shape)}")
         with torch.no_grad():
-            n = obs.shape[0]
             noise = torch.randn(act.shape, generator=self.generator, dtype=act.dtype, device=act.device)
             if self._noise_std != 1.0:
                 noise.mul_(self._noise_std)
             noise.clamp_(-self._noise_clip, self._noise_clip)
-            u, _ = _mlp_forward(self._At, next_obs, keep=False)
-            next_act = torch.tanh(u).mul_(self.max_action).add_(noise).clamp_(-self.max_action, self.max_action)
-            tq = stacked_mlp(_twin_input(next_obs, next_act), self.critic_target.weights, self.critic_target.biases)
-            not_done_gamma = (1.0 - done).mul_(cfg.gamma)
-            y = torch.addcmul(rew, not_done_gamma, torch.minimum(tq[0], tq[1]).squeeze(1)).unsqueeze(1)
-
-            # critic: L = MSE(Q1, y) + MSE(Q2, y); dL/dQk = 2 (Qk - y) / B, back through the stacked layers
-            W, b = list(self.critic.weights), list(self.critic.biases)
-            q, acts = _stacked_forward(W, b, _twin_input(obs, act))
-            d = q - y
-            critic_loss = d.pow(2).sum() / n
-            g = d.mul_(2.0 / n)
-            for i in range(len(W) - 1, -1, -1):
-                if W[i].shape[-1] == 1:  # a single output: plain products per twin (see stacked_linear)
-                    W[i].grad = torch.stack([acts[i][e].t().mm(g[e]) for e in range(2)])
-                    dx = g * W[i].transpose(1, 2)  # (2, B, 1) x (2, 1, d_in): an outer product per twin
-                else:
-                    W[i].grad = torch.bmm(acts[i].transpose(1, 2), g)
-                    dx = torch.bmm(g, W[i].transpose(1, 2)) if i > 0 else None
-                b[i].grad = g.sum(1, keepdim=True)
-                if i > 0:
-                    g = relu_backward(dx, acts[i])
+            critic_loss, gw, gb = self._critic_gradients(obs, act, rew, next_obs, done, noise, self._At, self._TW, self._Tb,
+                                                         self._W, self._b, cfg.gamma, self.max_action)
+            for p, gr in zip(self._critic_params, gw + gb):
+                p.grad = gr
             self.critic_opt.step()
 
             self.total_updates += 1
             actor_loss = self._nan
             if self.total_updates % cfg.policy_delay == 0:
-                # actor: L = -mean Q1(s, mu(s)), mu = max_action tanh(net); Q1's input gradient only
-                u, a_acts = _mlp_forward(self._A, obs, keep=True)
-                th = torch.tanh(u)
-                q, g = q1_and_input_gradient(self.critic, torch.cat((obs, th * self.max_action), dim=1), -1.0 / n)
-                actor_loss = -q.mean()
-                g = g[:, obs.shape[1]:].mul_(1.0 - th * th).mul_(self.max_action)  # through max_action tanh
-                for i in range(len(self._A) - 1, -1, -1):
-                    lin = self._A[i]
-                    lin.weight.grad, lin.bias.grad = g.t().mm(a_acts[i]), g.sum(0)
-                    if i > 0:
-                        g = relu_backward(g.mm(lin.weight), a_acts[i])
+                actor_loss, grads = self._actor_gradients(obs, self._A, self._W, self._b, self.max_action)
+                for lin, (gw_, gb_) in zip(self._A_modules, grads):
+                    lin.weight.grad, lin.bias.grad = gw_, gb_
                 self.actor_opt.step()
                 torch._foreach_lerp_(self._tgt, self._src, cfg.tau)  # theta' += tau (theta - theta')
         return {"critic_loss": critic_loss, "actor_loss": actor_loss}
