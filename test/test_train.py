@@ -250,3 +250,37 @@ def test_sigint_finishes_the_generation_checkpoints_and_resumes(tmp_path):
     assert ckpt["trainer"]["loop"]["generation"] == n
     assert main(["--resume", str(d), "--set", f"total_frames={int(_rows(d)[-1]['frames']) + 200}", "--quiet"]) == 0
     assert len(_rows(d)) > n
+
+
+_FAULTS = """
+import ctypes, resource, sys, torch
+from serl_ros.core.loop import keep_freed_memory
+# glibc's starting point, pinned: blocks from 128 KB up are mapped (its threshold otherwise moves with use,
+# which would make the control below depend on the heap's history)
+assert ctypes.CDLL("libc.so.6").mallopt(-3, 128 * 1024) == 1
+if sys.argv[1] == "keep":
+    assert keep_freed_memory() is True
+def faults():
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(20):
+        blocks = [torch.ones(768, 256) for _ in range(12)]  # 768 KB each, written: GO's temporaries at K = 3
+        del blocks
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
+faults()
+print(faults())
+"""
+
+
+def test_the_training_processes_keep_the_memory_they_free():
+    """keep_freed_memory (serl-train and the learner node call it): blocks of a few hundred KB, freed and taken
+    again, come back without page faults; with glibc's starting threshold each round maps them afresh. In child
+    processes, so this test's own process keeps glibc's defaults."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    n = {mode: int(subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True, text=True, env=env,
+                                  check=True).stdout) for mode in ("default", "keep")}
+    assert n["default"] > 5000, n  # 20 rounds x 12 blocks x 192 pages
+    assert n["keep"] < 100, n

@@ -16,6 +16,7 @@ Every variant is this loop with other switches (`config.VARIANTS`). The trainer 
 from __future__ import annotations
 
 import math
+import sys
 import time
 from typing import Callable, Protocol
 
@@ -40,11 +41,36 @@ def derived_seed(seed: int, stream: int, index: int = 0) -> int:
 
 
 def apply_torch_threads(cfg: Config) -> None:
-    """`torch_threads` > 0 fixes torch's intra-op threads for this process (0 leaves torch's default)."""
+    """`torch_threads` > 0 fixes torch's intra-op threads for this process (0 leaves torch's default); and the
+    process keeps the memory it frees (``keep_freed_memory``). For the processes that train: serl-train and the
+    learner node."""
+    keep_freed_memory()
     if cfg.torch_threads:
         import torch
 
         torch.set_num_threads(cfg.torch_threads)
+
+
+_MALLOC_TRIM_THRESHOLD, _MALLOC_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+
+
+def keep_freed_memory(mmap_threshold: int = 16 << 20, trim_threshold: int = 64 << 20) -> bool:
+    """glibc malloc: serve blocks below `mmap_threshold` from the heap and keep up to `trim_threshold` bytes of
+    freed heap instead of giving them back to the kernel. Without it the TD3 update's and GO's temporaries of a
+    few hundred KB to a few MB (tensors of K·256 rows) are mapped and unmapped again every step, and every
+    first touch of their pages is a page fault: GO took ~250 faults per step at K = 3, 12-15 % of its time
+    (docs/results.md). Results are unchanged (only where memory comes from). False where there is no glibc."""
+    import ctypes
+    import ctypes.util
+
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # musl and others: no mallopt
+        return False
+    return bool(mallopt(_MALLOC_MMAP_THRESHOLD, int(mmap_threshold))) and bool(mallopt(_MALLOC_TRIM_THRESHOLD, int(trim_threshold)))
 
 
 def make_learner(cfg: Config, shapes: Shapes) -> LearnerCore:
