@@ -166,9 +166,10 @@ def gradient_optimize(
                     x = x.relu_()
             th = torch.tanh(x)
             # Q1 on the K batches as one; loss = sum over actors of -mean Q1, so dL/dQ1 = -1/batch per row
-            y, g = q1_and_input_gradient(qw, qb, torch.cat((s, (th * max_action).reshape(k * batch, -1)), dim=1), -1.0 / batch)
+            y, g = q1_and_input_gradient(qw, qb, torch.cat((s, (th * max_action).reshape(k * batch, -1)), dim=1), -1.0 / batch,
+                                         skip=s.shape[1])
             q = y.view(k, batch).mean(dim=1)
-            g = g[:, s.shape[1]:].reshape(k, batch, -1).mul_(1.0 - th * th).mul_(max_action)  # through tanh
+            g = g.view(k, batch, -1).mul_(1.0 - th * th).mul_(max_action)  # through tanh
             for i in range(n - 1, -1, -1):  # the actors' gradients, as autograd computes them
                 if i == n - 1:
                     weights[i].grad = torch.bmm(g.transpose(1, 2), acts[i])  # (K, d_out, d_in)

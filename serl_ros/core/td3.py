@@ -139,12 +139,13 @@ def stacked_mlp(x: torch.Tensor, weights: Sequence[torch.Tensor], biases: Sequen
 
 
 def stacked_linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """x (E, B, d_in) @ w (E, d_in, d_out) + b (E, 1, d_out). One ``baddbmm``, except for a single output
-    (the critics' last layer), where MKL's batched product is slow (about 120 us against 11 us for one
-    plain ``addmm`` per member at 256 rows and 2 threads: docs/results.md)."""
-    if w.shape[-1] != 1:
-        return torch.baddbmm(b, x, w)
-    return torch.stack([torch.addmm(b[e], x[e], w[e]) for e in range(w.shape[0])])
+    """x (E, B, d_in) @ w (E, d_in, d_out) + b (E, 1, d_out), one ``baddbmm``. A single output (the critics'
+    last layer) goes in as the transposed view of w's memory read as (E, 1, d_in): MKL's batched product with
+    one output column is several times slower in the (E, d_in, 1) layout (92 against 22 us at 256 rows, 2
+    threads: docs/results.md)."""
+    if w.shape[-1] == 1:
+        w = w.view(w.shape[0], 1, w.shape[1]).transpose(1, 2)
+    return torch.baddbmm(b, x, w)
 
 
 def _twin_input(obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
@@ -182,10 +183,11 @@ def relu_backward(g: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
 
 
 def q1_and_input_gradient(weights: Sequence[torch.Tensor], biases: Sequence[torch.Tensor], sa: torch.Tensor,
-                          dq: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Q1(sa) (rows, 1) and the gradient of Σ dq·Q1 with respect to sa (rows, obs_dim + act_dim), the critic
-    (a ``Critic``'s stacked ``weights`` and ``biases``) left alone: the actor loss's pass (TD3's policy step,
-    dq = -1/B) and GO's (dq = -1/batch)."""
+                          dq: float, skip: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Q1(sa) (rows, 1) and the gradient of Σ dq·Q1 with respect to sa's columns from `skip` on (rows,
+    obs_dim + act_dim - skip), the critic (a ``Critic``'s stacked ``weights`` and ``biases``) left alone: the
+    actor loss's pass (TD3's policy step, dq = -1/B) and GO's (dq = -1/batch), which want the action columns
+    only (skip = obs_dim)."""
     W, b = weights, biases
     x, acts, last = sa, [], len(W) - 1
     for i in range(last + 1):
@@ -194,13 +196,13 @@ def q1_and_input_gradient(weights: Sequence[torch.Tensor], biases: Sequence[torc
             acts.append(x.relu_())
     # dL/dQ1 = dq on every row: through the single-output layer that is dq·w on every row (what g.mm(w) of a
     # constant column gives, without the product)
-    g = relu_backward((W[last][0].t() * dq).expand(x.shape[0], -1), acts[last - 1]) if last > 0 else None
+    if last == 0:  # no hidden layer
+        return x, (W[0][0][skip:].t() * dq).repeat(x.shape[0], 1)
+    g = relu_backward((W[last][0].t() * dq).expand(x.shape[0], -1), acts[last - 1])
     for i in range(last - 1, -1, -1):
-        g = g.mm(W[i][0].t())
+        g = g.mm((W[i][0] if i else W[0][0][skip:]).t())
         if i > 0:
             g = relu_backward(g, acts[i - 1])
-    if g is None:  # no hidden layer
-        g = (W[0][0].t() * dq).repeat(x.shape[0], 1)
     return x, g
 
 
@@ -228,8 +230,8 @@ def critic_gradients(obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor, ne
     gw: list[torch.Tensor] = [g] * len(W)
     gb: list[torch.Tensor] = [g] * len(W)
     for i in range(len(W) - 1, -1, -1):
-        if W[i].shape[-1] == 1:  # a single output: plain products per twin (see stacked_linear)
-            gw[i] = torch.stack([acts[i][e].t().mm(g[e]) for e in range(2)])
+        if W[i].shape[-1] == 1:  # a single output: w's memory as (2, 1, d_in), as stacked_linear reads it
+            gw[i] = torch.bmm(g.transpose(1, 2), acts[i]).view(W[i].shape)
             dx = g * W[i].transpose(1, 2)  # (2, B, 1) x (2, 1, d_in): an outer product per twin
         else:
             gw[i] = torch.bmm(acts[i].transpose(1, 2), g)
@@ -249,13 +251,15 @@ def actor_gradients(obs: torch.Tensor, actor: Sequence[tuple[torch.Tensor, torch
     n = obs.shape[0]
     u, a_acts = _mlp_forward(actor, obs, keep=True)
     th = torch.tanh(u)
-    q, g = q1_and_input_gradient(weights, biases, torch.cat((obs, th * max_action), dim=1), -1.0 / n)
+    q, g = q1_and_input_gradient(weights, biases, torch.cat((obs, th * max_action), dim=1), -1.0 / n, skip=obs.shape[1])
     loss = -q.mean()
-    g = g[:, obs.shape[1]:].mul_(1.0 - th * th).mul_(max_action)  # through max_action tanh
+    g = g.mul_(1.0 - th * th).mul_(max_action)  # through max_action tanh
     grads: list[tuple[torch.Tensor, torch.Tensor]] = [(g, g)] * len(actor)
     for i in range(len(actor) - 1, -1, -1):
         w = actor[i][0]
-        grads[i] = (g.t().mm(a_acts[i]), g.sum(0))
+        # the first layer's (d_out, obs_dim) weight gradient as (obs^T g)^T: MKL is 2.5x faster that way round
+        gw = a_acts[0].t().mm(g).t().contiguous() if i == 0 else g.t().mm(a_acts[i])
+        grads[i] = (gw, g.sum(0))
         if i > 0:
             g = relu_backward(g.mm(w), a_acts[i])
     return loss, grads
