@@ -65,20 +65,31 @@ class ReplayBuffer:
     """A ring of transitions in preallocated float32 tensors.
 
     Attributes: capacity, obs_dim, act_dim, size (number held, also ``len(buf)``), ptr (next write slot).
-    Storage: obs/next_obs (capacity, obs_dim), act (capacity, act_dim), rew/done (capacity,).
+    Storage: one (capacity, 2·obs_dim + act_dim + 2) tensor, a transition per row (obs, act, rew, next_obs,
+    done), so that a batch is one row gather (``index_select``) instead of one per field: 34 against 112 us
+    for a mixed batch of 256 (docs/results.md). The fields obs/next_obs (capacity, obs_dim), act (capacity,
+    act_dim) and rew/done (capacity,) are column views of it, and so are a batch's.
     """
 
     def __init__(self, capacity: int, obs_dim: int, act_dim: int):
         if capacity < 1 or obs_dim < 1 or act_dim < 1:
             raise ValueError(f"capacity, obs_dim, act_dim must be >= 1, got {capacity}, {obs_dim}, {act_dim}")
         self.capacity, self.obs_dim, self.act_dim = int(capacity), int(obs_dim), int(act_dim)
-        self.obs = torch.zeros(self.capacity, self.obs_dim)
-        self.act = torch.zeros(self.capacity, self.act_dim)
-        self.rew = torch.zeros(self.capacity)
-        self.next_obs = torch.zeros(self.capacity, self.obs_dim)
-        self.done = torch.zeros(self.capacity)
+        o, a = self.obs_dim, self.act_dim
+        self.rows = torch.zeros(self.capacity, 2 * o + a + 2)
+        self._widths = [o, a, 1, o, 1]
+        self.obs, self.act, self.rew, self.next_obs, self.done = self._fields(self.rows)
         self.size = 0
         self.ptr = 0
+
+    def _fields(self, rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Column views of rows of ``self.rows``' layout: obs, act, rew, next_obs, done."""
+        obs, act, rew, next_obs, done = rows.split(self._widths, 1)
+        return obs, act, rew.squeeze(1), next_obs, done.squeeze(1)
+
+    def batch_of_rows(self, rows: torch.Tensor) -> Batch:
+        """A Batch whose fields are column views of `rows` (n, 2·obs_dim + act_dim + 2)."""
+        return Batch(*self._fields(rows))
 
     def __len__(self) -> int:
         return self.size
@@ -132,7 +143,7 @@ class ReplayBuffer:
     # ------------------------------------------------------------------ sample
     def gather(self, idx: torch.Tensor) -> Batch:
         """The transitions at storage indices ``idx`` (int64, each in [0, size)), as copies."""
-        return Batch(self.obs[idx], self.act[idx], self.rew[idx], self.next_obs[idx], self.done[idx])
+        return self.batch_of_rows(self.rows.index_select(0, idx))
 
     def latest(self, n: int) -> Batch:
         """The last min(n, size) transitions added, oldest first (PDERL's `add_latest_from`)."""
@@ -225,7 +236,16 @@ def sample_mixed(rb_rl: ReplayBuffer, rb_pop: ReplayBuffer, batch: int, m: float
         return rb_rl.sample(n_rl, generator), n_rl
     if n_rl == 0:
         return rb_pop.sample(n_pop, generator), 0
-    return Batch.cat(rb_rl.sample(n_rl, generator), rb_pop.sample(n_pop, generator)), n_rl
+    i_rl = torch.randint(0, len(rb_rl), (n_rl,), generator=generator)  # the draws of rb_rl.sample, rb_pop.sample
+    i_pop = torch.randint(0, len(rb_pop), (n_pop,), generator=generator)
+    return _joined(rb_rl, i_rl, rb_pop, i_pop), n_rl
+
+
+def _joined(rb_a: ReplayBuffer, i_a: torch.Tensor, rb_b: ReplayBuffer, i_b: torch.Tensor) -> Batch:
+    """rb_a's transitions at i_a, then rb_b's at i_b, as one batch (one concatenation of their rows)."""
+    if rb_a.rows.shape[1] != rb_b.rows.shape[1]:
+        raise ValueError(f"buffers of different transition widths ({rb_a.rows.shape[1]}, {rb_b.rows.shape[1]}) cannot share a batch")
+    return rb_a.batch_of_rows(torch.cat((rb_a.rows.index_select(0, i_a), rb_b.rows.index_select(0, i_b))))
 
 
 def _union_indices(rb_rl: ReplayBuffer, rb_pop: ReplayBuffer, batch: int,
@@ -251,7 +271,7 @@ def sample_union(rb_rl: ReplayBuffer, rb_pop: ReplayBuffer, batch: int,
         return rb_rl.gather(i_rl), batch
     if len(i_rl) == 0:
         return rb_pop.gather(i_pop), 0
-    return Batch.cat(rb_rl.gather(i_rl), rb_pop.gather(i_pop)), len(i_rl)
+    return _joined(rb_rl, i_rl, rb_pop, i_pop), len(i_rl)
 
 
 def sample_union_obs(rb_rl: ReplayBuffer, rb_pop: ReplayBuffer, batch: int, generator: torch.Generator) -> torch.Tensor:
