@@ -22,8 +22,8 @@ Options (experiments, or the code before; docs/results.md says which were adopte
   handed to the same fused Adam.
 - ``compiled``: the project's update with its two written-out gradient functions (``critic_gradients``,
   ``actor_gradients``) through ``torch.compile`` (inductor: C++/OpenMP kernels for the elementwise work, the
-  GEMMs stay MKL's); noise, Adam and the soft update as the project's. (Before this session's refactor the
-  option compiled the autograd losses.)
+  GEMMs stay MKL's); noise, Adam and the soft update as the project's. (Until 4c2d5b1 the option compiled
+  the autograd losses.)
 """
 
 from __future__ import annotations
