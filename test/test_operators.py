@@ -192,3 +192,25 @@ def test_gradient_operator_on_k_actors_at_once_is_each_on_its_own_rows():
     assert asked == [8, 8]
 
 
+
+
+def test_member_bmm_is_bmm_with_the_remainder_as_plain_products():
+    """member_bmm (GO's stacked products) gives torch.bmm's and torch.baddbmm's numbers for every K, on 2
+    threads too, where K = 3 and 5 take the split path (the last member as a plain product), and for the
+    transposed views GO hands it."""
+    from serl_ros.core.operators import member_bmm
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        g = torch.Generator().manual_seed(0)
+        for k in range(1, 6):
+            x, w, b = torch.randn(k, 7, 5, generator=g), torch.randn(k, 5, 4, generator=g), torch.randn(k, 1, 4, generator=g)
+            torch.testing.assert_close(member_bmm(x, w), torch.bmm(x, w))
+            torch.testing.assert_close(member_bmm(x, w, b), torch.baddbmm(b, x, w))
+            wt = torch.randn(k, 4, 5, generator=g).transpose(1, 2)  # the output layer as GO holds it
+            torch.testing.assert_close(member_bmm(x, wt, b), torch.baddbmm(b, x, wt))
+            y = torch.randn(k, 7, 3, generator=g)
+            torch.testing.assert_close(member_bmm(x.transpose(1, 2), y), torch.bmm(x.transpose(1, 2), y))  # a weight gradient
+    finally:
+        torch.set_num_threads(before)

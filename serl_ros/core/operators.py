@@ -120,6 +120,29 @@ def opm_settle(trial: OPMTrial, f_b: float, f_o: float, alpha: float) -> OPMResu
 
 
 # ----------------------------------------------------------------------------- GO
+def member_bmm(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None = None) -> torch.Tensor:
+    """``torch.bmm(x, w)`` (``torch.baddbmm(b, x, w)`` with a bias) over K stacked members, with the members
+    beyond a multiple of torch's thread count as plain products. MKL's batched product gives each thread whole
+    members, so K = 3 on 2 threads ran as long as K = 4 (the third member on one core, the other idle: 737
+    against 753 us for 256×256×256 members) and K = 5 as long as 6; the remainder as plain products, each
+    split over the threads, takes 3 × 201 us (docs/results.md)."""
+    k, t = x.shape[0], torch.get_num_threads()
+    r = k % t if k > t else 0
+    if r == 0:
+        return torch.bmm(x, w) if b is None else torch.baddbmm(b, x, w)
+    out = torch.empty(k, x.shape[1], w.shape[2], dtype=x.dtype, device=x.device)
+    m = k - r
+    if b is None:
+        torch.bmm(x[:m], w[:m], out=out[:m])
+        for e in range(m, k):
+            torch.mm(x[e], w[e], out=out[e])
+    else:
+        torch.baddbmm(b[:m], x[:m], w[:m], out=out[:m])
+        for e in range(m, k):
+            torch.addmm(b[e], x[e], w[e], out=out[e])
+    return out
+
+
 def gradient_optimize(
     actors: Sequence[torch.nn.Module],
     critic: torch.nn.Module,
@@ -131,8 +154,8 @@ def gradient_optimize(
     """The gradient optimization operator on K actors at once: for each, `steps` Adam steps on its θ maximizing
     Q1(s, μ_θ(s)) under the RL agent's current critic (the sampled policy gradient of DDPG/TD3), in place. The
     actors (core/td3.py's Actor: Linear, ReLU, ..., Linear, max_action·tanh) are stacked into one ensemble, layer
-    i a (K, d_in, d_out) weight evaluated with one `torch.baddbmm`, and Q1 takes the K batches as one; the loss
-    is the sum over actors of −mean Q1, so each actor's gradient is its own. Each step draws K·batch states with
+    i a (K, d_in, d_out) weight evaluated with one batched product (`member_bmm`), and Q1 takes the K batches as
+    one; the loss is the sum over actors of −mean Q1, so each actor's gradient is its own. Each step draws K·batch states with
     one call of `sample_states` (actor k takes rows k·batch ... (k+1)·batch−1; with K = 1 the draws of a
     one-actor operator). A fresh Adam (fused) per application; the critic is not changed (only the actors'
     gradients are computed). The gradients are written out, as in TD3.update (no autograd graph; the output
@@ -161,7 +184,7 @@ def gradient_optimize(
             x, acts = s.view(k, batch, -1), []
             for i in range(n):
                 acts.append(x)
-                x = torch.baddbmm(biases[i], x, weights[i] if i < n - 1 else weights[i].transpose(1, 2))
+                x = member_bmm(x, weights[i] if i < n - 1 else weights[i].transpose(1, 2), biases[i])
                 if i < n - 1:
                     x = x.relu_()
             th = torch.tanh(x)
@@ -172,11 +195,11 @@ def gradient_optimize(
             g = g.view(k, batch, -1).mul_(1.0 - th * th).mul_(max_action)  # through tanh
             for i in range(n - 1, -1, -1):  # the actors' gradients, as autograd computes them
                 if i == n - 1:
-                    weights[i].grad = torch.bmm(g.transpose(1, 2), acts[i])  # (K, d_out, d_in)
-                    dx = torch.bmm(g, weights[i])
+                    weights[i].grad = member_bmm(g.transpose(1, 2), acts[i])  # (K, d_out, d_in)
+                    dx = member_bmm(g, weights[i])
                 else:
-                    weights[i].grad = torch.bmm(acts[i].transpose(1, 2), g)
-                    dx = torch.bmm(g, weights[i].transpose(1, 2)) if i > 0 else None
+                    weights[i].grad = member_bmm(acts[i].transpose(1, 2), g)
+                    dx = member_bmm(g, weights[i].transpose(1, 2)) if i > 0 else None
                 biases[i].grad = g.sum(1, keepdim=True)
                 if i > 0:
                     g = relu_backward(dx, acts[i])
