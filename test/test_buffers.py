@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from serl_ros.core.buffers import (ReplayBuffer, mixed_counts, mixing_ratio, sample_mixed,
+from serl_ros.core.buffers import (Batch, ReplayBuffer, mixed_counts, mixing_ratio, sample_mixed,
                                    sample_union)
 
 
@@ -128,6 +128,28 @@ def test_sample_mixed_counts_and_sources():
     assert b.rew[:38].eq(1).all() and b.rew[38:].eq(-1).all()
     b, n_rl = sample_mixed(rb_rl, _marked(100, -1.0), 256, 0.15, g)  # RB_pop too small: all RB_rl
     assert n_rl == 256 and b.rew.eq(1).all()
+
+
+def test_a_mixed_batch_is_each_buffers_draws_in_order():
+    """sample_mixed gathers both buffers' rows at once (one row per transition): the same transitions, every
+    field aligned, as drawing from each buffer with sample() (one generator, RB_rl first) and concatenating."""
+    def filled(n, base):
+        rb = ReplayBuffer(n, 2, 1)
+        i = torch.arange(n, dtype=torch.float32) + base
+        rb.add(torch.stack([i, -i], 1), (i % 7)[:, None], i * 10, torch.stack([i + 0.5, i], 1), i % 2)
+        return rb
+
+    rb_rl, rb_pop = filled(50, 0), filled(80, 1000)
+    b, n_rl = sample_mixed(rb_rl, rb_pop, 32, 0.25, torch.Generator().manual_seed(5))
+    g = torch.Generator().manual_seed(5)
+    ref = Batch.cat(rb_rl.sample(n_rl, g), rb_pop.sample(32 - n_rl, g))
+    assert n_rl == 8
+    for f in ("obs", "act", "rew", "next_obs", "done"):
+        assert torch.equal(getattr(b, f), getattr(ref, f)), f
+    i = b.obs[:, 0]
+    assert torch.equal(b.obs[:, 1], -i) and torch.equal(b.act[:, 0], i % 7) and torch.equal(b.rew, i * 10)
+    assert torch.equal(b.next_obs, torch.stack([i + 0.5, i], 1)) and torch.equal(b.done, i % 2)
+    assert (i[:8] < 1000).all() and (i[8:] >= 1000).all()
 
 
 def test_sample_union_proportional_and_empty_sides():
