@@ -56,10 +56,11 @@ _MALLOC_TRIM_THRESHOLD, _MALLOC_MMAP_THRESHOLD = -1, -3  # glibc's mallopt param
 
 def keep_freed_memory(mmap_threshold: int = 16 << 20, trim_threshold: int = 64 << 20) -> bool:
     """glibc malloc: serve blocks below `mmap_threshold` from the heap and keep up to `trim_threshold` bytes of
-    freed heap instead of giving them back to the kernel. Without it the TD3 update's and GO's temporaries of a
-    few hundred KB to a few MB (tensors of K·256 rows) are mapped and unmapped again every step, and every
-    first touch of their pages is a page fault: GO took ~250 faults per step at K = 3, 12-15 % of its time
-    (docs/results.md). Results are unchanged (only where memory comes from). False where there is no glibc."""
+    freed heap instead of giving them back to the kernel. Without it GO's temporaries (tensors of K·256 rows, a
+    few hundred KB to a few MB) are mapped and unmapped again every step, and every first touch of their pages
+    is a page fault: ~250 faults per GO step at K = 3, 12-15 % of its time (the TD3 update's, 512 KB at most,
+    took about 4 per update; docs/results.md). Results are unchanged (only where memory comes from). False where
+    there is no glibc."""
     import ctypes
     import ctypes.util
 
