@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # The runs behind docs/results.md, as run on this machine (2 cores, runs two at a time, one torch thread
 # each). Resumable: give the same command again after an interruption. Usage:
-#   benchmarks/results_suite.sh OUT_DIR [main|ablation|antmaze|timing|memg|all]
+#   benchmarks/results_suite.sh OUT_DIR [main|ablation|antmaze|timing|timing-fair|memg|all]
 # then `serl-suite report OUT_DIR/<part>` for the tables and plots.
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-out="${1:?usage: $0 OUT_DIR [main|ablation|antmaze|timing|memg|all]}"; part="${2:-all}"
+out="${1:?usage: $0 OUT_DIR [main|ablation|antmaze|timing|timing-fair|memg|all]}"; part="${2:-all}"
 suite=(python -m serl_ros.suite run)
 short=(--set learning_starts=2000 --set test_every=2000)
 cd "$repo"
@@ -41,6 +41,14 @@ if [[ $part == timing || $part == all ]]; then
   "${suite[@]}" "$out/timing" --envs Hopper-v5 HalfCheetah-v5 Walker2d-v5 Ant-v5 AntMaze_UMaze-v5 \
     --variants td3 operl gerl erl_os serl_os_ef --seeds 0 --frames 4000 \
     --set learning_starts=1000 --set test_every=4000 --set test_episodes=1 --jobs 2 --every 120
+fi
+if [[ $part == timing-fair ]]; then
+  # issue 13's goal 4 at a budget where TD3 and SERL-OS-EF make the same updates per frame (one per frame from
+  # 1,000 on): 100,000 frames, so a HalfCheetah or Ant generation (10,000-27,000 frames) is a few percent of a
+  # run; one test at the end. About 80 minutes here (not part of `all`)
+  "${suite[@]}" "$out/timing-fair" --envs Hopper-v5 HalfCheetah-v5 Walker2d-v5 Ant-v5 AntMaze_UMaze-v5 \
+    --variants td3 serl_os_ef --seeds 0 --frames 100000 \
+    --set learning_starts=1000 --set test_every=100000 --set test_episodes=1 --jobs 2 --every 300
 fi
 if [[ $part == memg || $part == all ]]; then
   # Table XI: the microgrid at 24,000 frames (1,000 training days), profile from $SERL_ROS_MEMG_CSV
