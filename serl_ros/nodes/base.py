@@ -113,6 +113,9 @@ class SerlNode(Node):
         except ValueError as e:
             self.get_logger().fatal(str(e))
             raise SystemExit(2)
+        # stop() ends spin_until_stopped: a flag, and a guard condition that wakes the executor's wait
+        self._leave, self._left = threading.Event(), threading.Event()
+        self._wake = self.create_guard_condition(lambda: None)
         self._diag = self.create_publisher(DiagnosticArray, "/diagnostics", self.schemas["diagnostics"].qos_profile())
         self.create_timer(float(self.extra["heartbeat_period"]), self._heartbeat)
         # until discovery is complete, heartbeats go out every 0.1 s: the run starts as soon as all have matched
@@ -228,11 +231,38 @@ class SerlNode(Node):
             self.see_attempt(int(f.get("attempt") or 0))
 
     def stop(self) -> None:
-        """Leave spin() (and main_loop) soon, from any thread (run_node then destroys the node)."""
+        """Leave spin_until_stopped (and main_loop) soon, from any thread (run_node then destroys the node)."""
         self.state = "stopping"
         self.trace("stop")
         self.shutdown()
-        threading.Thread(target=lambda: (time.sleep(0.2), self.executor_ref.shutdown()), daemon=True).start()
+        self._wake_spin()
+
+    def _wake_spin(self) -> None:
+        self._leave.set()
+        try:
+            self._wake.trigger()
+        except Exception:  # the node is already destroyed: nothing spins it
+            pass
+
+    def spin_until_stopped(self, executor) -> None:
+        """Run the executor's callbacks in this thread until `stop()` (from any thread) or the context's
+        shutdown (SIGINT/SIGTERM: rclpy's ExternalShutdownException). The executor is shut down only after this
+        returns, by run_node: rclpy's `Executor.shutdown()` called from another thread while one spins destroys
+        the executor's guard conditions without waiting for the spinning thread (Jazzy: its wait for the
+        callbacks in progress is skipped once the shutdown flag is set), so the spinning thread can build its
+        next wait set without them and sleep on timers and subscriptions alone (docs/system.md, "Start-up and
+        shutdown"). Here `stop()` sets a flag and triggers a guard condition of the node's own."""
+        try:
+            while not self._leave.is_set() and self.context.ok():
+                executor.spin_once()
+        finally:
+            self._left.set()
+
+    def leave_spin(self, timeout: float) -> bool:
+        """Make spin_until_stopped return (as `stop()` does, without its hooks) and wait up to `timeout` s for the
+        thread in it to leave; False if it did not (a callback that does not return)."""
+        self._wake_spin()
+        return self._left.wait(timeout)
 
     # ------------------------------------------------------------ topics through the codec
     def topic(self, name: str) -> str:

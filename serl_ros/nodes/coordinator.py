@@ -566,6 +566,7 @@ class Coordinator(SerlNode):
             self.get_logger().error(f"coordinator failed: {type(e).__name__}: {e}")
             self.publish_status(str(e))
         finally:
+            running = [n for n, p in self.children.items() if p.poll() is None]
             self.send_control(self.command("stop", self.generation))
             sent = time.monotonic()
             if self.final_plot:  # while the other nodes leave
@@ -579,9 +580,15 @@ class Coordinator(SerlNode):
                     self.get_logger().error(f"child process(es) {killed} did not leave within the grace period after "
                                             "`stop` and were killed (exit status 3)")
                     self.exit_code = self.exit_code or 3
+                for n in running:  # e.g. a teardown that hung and was ended by the node's own watchdog (exit 1)
+                    rc = self.children[n].returncode
+                    if n not in killed and rc != 0:
+                        why = f"; its log: {self.last_error(n)}" if self.last_error(n) else ""
+                        self.get_logger().warning(f"child process {n} left with exit status {rc} after `stop`{why}")
             else:  # nodes started elsewhere: let `stop` reach them before this process leaves
                 time.sleep(max(0.0, 0.5 - (time.monotonic() - sent)))
-            self.executor_ref.shutdown()
+            if not self.leave_spin(timeout=5.0):  # no callback may write to the bag while it closes
+                self.get_logger().error("a callback did not return within 5 s of the end of the run")
             if self.recorder is not None:
                 self.recorder.close()
                 self.get_logger().info(f"bag: {self.recorder.path} ({self.recorder.counts})")

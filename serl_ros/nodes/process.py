@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import sys
 import threading
+import traceback
 from typing import Callable
 
 import rclpy
@@ -44,6 +46,8 @@ def _namespace_remap(args: list[str]) -> list[str]:
         out.append("--ros-args")
     return out + ["-r", f"__ns:={ns}"]
 
+
+TEARDOWN_S = 5.0  # seconds a node's teardown may take before faulthandler dumps the stacks and exits (status 1)
 
 _BOOT: list = []  # the hidden node start_early() made, until the process's real node exists
 
@@ -87,31 +91,40 @@ def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None,
         # job's median round trip was 116 ms against 26 ms now (docs/system.md, "One executor thread").
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        node.executor_ref = executor
         if hasattr(node, "main_loop"):
             # torch runs several times slower with 2 threads outside the main thread (seen here: 70 against
             # 207 TD3 updates/s), so the node's heavy work keeps the main thread and ROS spins beside it.
             spinner = threading.Thread(target=_spin_quietly, args=(executor, node), daemon=True)
             spinner.start()
             node.main_loop()
-            executor.shutdown()
-            spinner.join(timeout=5)
+            if not node.leave_spin(timeout=5.0):
+                node.get_logger().error("a callback did not return within 5 s of the end of main_loop; leaving anyway")
         else:
-            executor.spin()
+            node.spin_until_stopped(executor)
+        executor.shutdown(timeout_sec=0.0)  # nothing spins it now (spin_until_stopped)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as e:
         rc = int(e.code or 0)
+    except Exception:  # reported as the interpreter would, then the same teardown and exit_process
+        traceback.print_exc()
+        rc = 1
     finally:
-        if node is not None:
-            rc = rc or node.exit_code
-            try:
-                node.shutdown()
-            finally:
-                node.trace("exit")
-                node.trace.close()
-                node.destroy_node()
-        rclpy.try_shutdown()
+        # a teardown that hangs (seen once: a node outlived `stop`, SIGTERM and 5 s more) leaves anyway, with
+        # every thread's stack in the node's log, before the coordinator's grace period ends
+        faulthandler.dump_traceback_later(TEARDOWN_S, exit=True)
+        try:
+            if node is not None:
+                rc = rc or node.exit_code
+                try:
+                    node.shutdown()
+                finally:
+                    node.trace("exit")
+                    node.trace.close()
+                    node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            faulthandler.cancel_dump_traceback_later()  # exit_process arms it again for its own part
     return rc
 
 
@@ -127,13 +140,14 @@ def exit_process(rc: int):
             stream.flush()
         except (OSError, ValueError):
             pass
+    faulthandler.dump_traceback_later(TEARDOWN_S, exit=True)
     get_default_context().destroy()
     os._exit(rc)
 
 
 def _spin_quietly(executor, node) -> None:
     try:
-        executor.spin()
+        node.spin_until_stopped(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
