@@ -45,7 +45,7 @@ fi
 if [[ $part == timing-fair ]]; then
   # issue 13's goal 4 at a budget where TD3 and SERL-OS-EF make the same updates per frame (one per frame from
   # 1,000 on): 100,000 frames, so a HalfCheetah or Ant generation (10,000-27,000 frames) is a few percent of a
-  # run; one test at the end. About 80 minutes here (not part of `all`)
+  # run; one test at the end. 77 minutes here (not part of `all`)
   "${suite[@]}" "$out/timing-fair" --envs Hopper-v5 HalfCheetah-v5 Walker2d-v5 Ant-v5 AntMaze_UMaze-v5 \
     --variants td3 serl_os_ef --seeds 0 --frames 100000 \
     --set learning_starts=1000 --set test_every=100000 --set test_episodes=1 --jobs 2 --every 300
