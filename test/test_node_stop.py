@@ -116,3 +116,43 @@ def test_leave_spin_waits_for_the_spinning_thread(ros_ns):
         t.join(HANG_S)
         ex.shutdown(timeout_sec=1.0)
         node.destroy_node()
+
+
+def test_a_teardown_that_hangs_leaves_with_every_stack_in_the_log(tmp_path):
+    """A node whose teardown never returns (here its destroy_node sleeps) still leaves: run_node's watchdog
+    (faulthandler, TEARDOWN_S) writes every thread's stack to stderr, the node's log when the coordinator spawned
+    it, naming the frame that hung, and exits with status 1 (the coordinator's grace period after `stop` is 10 s; without the watchdog this
+    process would sleep its 600 s and the subprocess timeout would fail the test)."""
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from serl_ros.nodes.auth import KEY_ENV, new_key
+    from serl_ros.nodes.process import TEARDOWN_S
+
+    ns = f"/hang_{os.getpid()}"
+    code = f"""
+import time
+from serl_ros.nodes import base, process
+
+class Filter(base.SerlNode):
+    ROLE = "experience_filter"
+
+    def __init__(self):
+        super().__init__("experience_filter")
+        self.create_timer(0.2, self.stop)
+
+    def destroy_node(self):
+        time.sleep(600)  # hangs_in_teardown
+
+process.exit_process(process.run_node(Filter, ["x", "--ros-args", "-p", "namespace:={ns}"]))
+"""
+    repo = Path(__file__).resolve().parent.parent
+    t0 = time.monotonic()
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=repo,
+                         env={**os.environ, KEY_ENV: new_key()})
+    took = time.monotonic() - t0
+    assert out.returncode == 1, (out.returncode, out.stderr[-2000:])
+    assert "destroy_node" in out.stderr and "Thread" in out.stderr, out.stderr[-2000:]
+    assert took > TEARDOWN_S, f"left after {took:.1f} s: not through the watchdog"
