@@ -97,11 +97,14 @@ def run_node(factory: Callable[[], SerlNode], args: list[str] | None = None,
             spinner = threading.Thread(target=_spin_quietly, args=(executor, node), daemon=True)
             spinner.start()
             node.main_loop()
-            if not node.leave_spin(timeout=5.0):
+            left = node.leave_spin(timeout=5.0)
+            if not left:  # the executor stays as it is (shutting it down beside a spinning thread is the race)
                 node.get_logger().error("a callback did not return within 5 s of the end of main_loop; leaving anyway")
         else:
             node.spin_until_stopped(executor)
-        executor.shutdown(timeout_sec=0.0)  # nothing spins it now (spin_until_stopped)
+            left = True
+        if left:
+            executor.shutdown(timeout_sec=0.0)  # nothing spins it now (spin_until_stopped has returned)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except SystemExit as e:
