@@ -160,7 +160,8 @@ print("after", seen.get("boot"), seen.get("real"), rc)
 def test_evolution_opens_a_jobs_topic_per_worker_heard_and_none_for_a_bad_name():
     """RemoteExecutor.heartbeat: the first heartbeat of a worker opens <ns>/<worker>/jobs; one whose name is no
     ROS node name (a foreign publisher on /diagnostics) opens nothing and never counts as alive; a worker
-    counts as alive only once its heartbeat says matched and the writer has matched its reader."""
+    counts as alive only once its heartbeat says matched and the writer has matched its reader; one silent for
+    worker_timeout is lost (note_silent), with or without a job in hand, and alive again once heard."""
     from serl_ros.nodes.evolution import RemoteExecutor
 
     ns = f"/discexec_{os.getpid()}"
@@ -180,3 +181,12 @@ def test_evolution_opens_a_jobs_topic_per_worker_heard_and_none_for_a_bad_name()
         nodes.append(worker)
         worker.subscribe("jobs", lambda h, seg: None)
         assert _spin_until(nodes, lambda: ex.alive() == ["rollout_worker_3"]), "the writer matched the worker's reader"
+        ex.note_silent()
+        assert ex.lost == [], "heard within worker_timeout: not lost"
+        ex.workers["rollout_worker_3"] -= 5.0  # its last heartbeat 5 s ago, and no job in hand
+        assert ex.alive() == []
+        ex.note_silent()
+        ex.note_silent()
+        assert ex.lost == ["rollout_worker_3"], "silent for worker_timeout: lost (once), though it held no job"
+        ex.heartbeat("rollout_worker_3", True)
+        assert ex.alive() == ["rollout_worker_3"] and ex.lost == ["rollout_worker_3"], "heard again: alive; the record stays"

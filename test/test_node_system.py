@@ -182,11 +182,22 @@ def test_async_mode_trains_while_workers_roll_out(tmp_path):
 
 
 def test_worker_killed_mid_generation_loses_no_evaluation(reference, tmp_path):
+    """A worker SIGKILLed while it holds a job: after worker_timeout its jobs go to the other worker and the
+    run is serl-train's. So that the kill always finds a job in hand (Hopper's first episodes take
+    milliseconds: a kill after a row could find the worker idle, CI's failure of the fourteenth session), the
+    worker drops its first job of generation 3 on arrival (SERL_ROS_LOSE) and is killed once it says so;
+    evolution, which has no retry before job_retry (60 s), waits on it as on a job being run."""
     params, expected = reference
     ns = f"/kill_{os.getpid()}"
     pids = tmp_path / "workers.pid"
-    proc = start_system(params, tmp_path / "run", 2, "strict", ns, "-p", "heartbeat_timeout:=2.0", worker_pids=pids)
-    wait_rows(tmp_path / "run", 2)
+    lose = ",".join(f"rollout_worker_1@jobs:job_id=g3-evaluate-{i}" for i in range(10))
+    proc = start_system(params, tmp_path / "run", 2, "strict", ns, "-p", "heartbeat_timeout:=2.0", worker_pids=pids,
+                        env_extra={"SERL_ROS_LOSE": lose})
+    log = tmp_path / "run.logs" / "rollout_worker_1.log"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (log.exists() and "lost the first jobs message" in log.read_text(errors="replace")):
+        assert proc.poll() is None, proc.out_path.read_text(errors="replace")[-3000:]
+        time.sleep(0.05)
     victim = int(pids.read_text().split()[0])
     os.kill(victim, signal.SIGKILL)
     out = finish(proc)

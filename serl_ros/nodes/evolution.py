@@ -89,6 +89,17 @@ class RemoteExecutor:
         return sorted(w for w, t in self.workers.items()
                       if now - t < self.timeout and self.sends[w].endpoint.get_subscription_count() > 0)
 
+    def note_silent(self) -> None:
+        """A worker heard before whose last heartbeat is older than `worker_timeout` is lost, whether or not it
+        held a job (one that dies between two generations gets none, and would go unreported); logged once.
+        It counts as alive again if it is heard again; `lost` is the record of the run."""
+        now = time.monotonic()
+        for w, t in sorted(self.workers.items()):
+            if now - t >= self.timeout and w not in self.lost:
+                self.lost.append(w)
+                self.node.get_logger().error(f"rollout worker {w} lost (no heartbeat for {self.timeout:.0f} s); "
+                                             f"it gets no jobs until it is heard again")
+
     def on_result(self, h: dict, seg: dict) -> None:
         if h["worker"] == RESENT_BY:
             return  # our own copy of a held result, for another reader
@@ -452,6 +463,7 @@ class EvolutionNode(SerlNode):
             row = st.json_row()
             row["pending_kept"] = ";".join(self.trainer.pending_kept)
             row["pending_rl"] = ";".join(self.learner.expect_rl)  # the RL actor's evaluation: trained on at g + 1
+            self.remote_jobs.note_silent()
             row["workers_lost"] = ";".join(self.remote_jobs.lost)
             row["done"] = int(self.trainer.done)
             self.last_report = {"generation": st.generation, "row": row, "attempt": self.attempt}
