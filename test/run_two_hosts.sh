@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # A run whose second rollout worker is on "another machine": a Linux network namespace with its own network
-# stack (a veth link, 10.77.0.1 here and 10.77.0.2 there) and its own /dev/shm, so DDS can reach it only
+# stack (a veth link, 10.77.X.1 here and 10.77.X.2 there, X the first /24 of 10.77.0.0/16 that no interface
+# here uses, picked under a lock, so two runs at once get two links) and its own /dev/shm, so DDS can reach it only
 # over UDP, as across hosts. Discovery: ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET on both sides, with a Fast DDS
 # profile per side that restricts DDS to the veth address and loopback (so nothing multicasts on this
 # machine's other interfaces). Needs root and iproute2 (`ip netns`); not part of the pytest suite.
@@ -18,7 +19,7 @@
 set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 params="$(realpath "$1")"; run_dir="$(realpath -m "$2")"
-netns="serl_two_hosts_$$"; here_ip=10.77.0.1; there_ip=10.77.0.2
+netns="serl_two_hosts_$$"
 work="$(mktemp -d)"
 SERL_ROS_QUIET=1 . "$repo/scripts/setup.sh"
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( 1 + $$ % 101 ))}" ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET SERL_ROS_TRACE="$work/trace"
@@ -58,6 +59,17 @@ if [[ -n "${LEASE_SECONDS:-}" ]]; then
   lease="
       <builtin><discovery_config><leaseDuration><sec>$LEASE_SECONDS</sec></leaseDuration></discovery_config></builtin>"
 fi
+# the link's subnet: one no interface here has yet, chosen and taken under a lock (the addresses are added
+# before it is released), so runs side by side (two test sessions) never share an address
+exec 9>"${TMPDIR:-/tmp}/serl_two_hosts.lock"
+flock -w 60 9
+subnet=""
+for k in $(seq 0 254); do
+  x=$(( ($$ + k) % 255 ))
+  if ! ip -o -4 addr show | grep -q " 10\.77\.$x\."; then subnet=$x; break; fi
+done
+if [[ -z "$subnet" ]]; then echo "run_two_hosts.sh: every 10.77.X.0/24 is in use here; remove old veth links" >&2; exit 1; fi
+here_ip=10.77.$subnet.1; there_ip=10.77.$subnet.2
 profile here "$here_ip"; profile there "$there_ip"
 # the run's key: the coordinator (and its children) and the remote worker know it; its run directory keeps it
 export SERL_ROS_RUN_KEY="$(python -c 'import secrets; print(secrets.token_hex(32))')"
@@ -68,6 +80,8 @@ ip addr add "$here_ip/24" dev "veth_h$$"; ip link set "veth_h$$" up
 ip netns exec "$netns" ip addr add "$there_ip/24" dev "veth_r$$"
 ip netns exec "$netns" ip link set "veth_r$$" up
 ip netns exec "$netns" ip link set lo up
+flock -u 9; exec 9>&-
+echo "the link: $here_ip here, $there_ip in network namespace $netns"
 # the remote worker: its own network namespace and its own /dev/shm (no shared-memory transport to here)
 FASTRTPS_DEFAULT_PROFILES_FILE="$work/there.xml" OMP_NUM_THREADS=1 ip netns exec "$netns" unshare -m sh -c \
   "mount -t tmpfs none /dev/shm && exec env PATH='$PATH' SERL_ROS_RUN_KEY='$SERL_ROS_RUN_KEY' '$repo/scripts/ros2run' serl_ros rollout_worker --ros-args \

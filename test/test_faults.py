@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -433,7 +434,6 @@ def test_a_command_naming_a_path_outside_the_run_is_refused_whoever_signed_it(re
 def _netns_ok() -> str:
     """'' where this test can make a network namespace (root, iproute2), else why not."""
     import shutil
-    import subprocess
 
     if os.geteuid() != 0:
         return "needs root (ip netns)"
@@ -443,6 +443,21 @@ def _netns_ok() -> str:
     r = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
     subprocess.run(["ip", "netns", "del", probe], capture_output=True)
     return "" if r.returncode == 0 else f"ip netns add failed: {r.stderr.strip()}"
+
+
+def _remove_link_of(pid: int) -> None:
+    """What run_two_hosts.sh (shell pid `pid`) made, should it have been killed before its own cleanup ran
+    (SIGKILL after the grace of stop_process_group): the processes in its namespace, its veth link, the
+    namespace. Nothing when it cleaned up itself."""
+    ns = f"serl_two_hosts_{pid}"
+    pids = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True).stdout.split()
+    for p in pids:
+        try:
+            os.kill(int(p), signal.SIGKILL)
+        except (ProcessLookupError, ValueError):
+            pass
+    subprocess.run(["ip", "link", "del", f"veth_h{pid}"], capture_output=True)
+    subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
 @pytest.mark.skipif(bool(_netns_ok()), reason=_netns_ok() or "")
@@ -470,6 +485,7 @@ def test_a_worker_host_cut_off_for_a_minute_changes_nothing(tmp_path):
     finally:
         stop_process_group(proc)
         stop_process_group(reference)
+        _remove_link_of(proc.pid)
     assert reference.returncode == 0, ref_out[-3000:]
     assert proc.returncode == 0, out[-3000:]
     assert "cut: link down after 1 generations" in out and "cut: link up" in out and "cut: resume" in out, out[-3000:]
