@@ -238,7 +238,8 @@ def test_stopped_system_resumes_from_its_checkpoint(reference, tmp_path):
 def test_silent_node_is_reported_and_a_late_duplicate_is_ignored(reference, tmp_path):
     """SIGSTOP a worker that the status said was ok: the coordinator reports it stale on its status topic and
     as an ERROR on /diagnostics (after heartbeat_timeout = 2 s without a heartbeat; how long it took is in
-    the failure message, not asserted: timings belong in benchmarks), and its jobs go to the other worker. A
+    the failure message, not asserted: timings belong in benchmarks); the job it holds is sent again after
+    job_retry (2 s) and runs once it is resumed (or on the other worker, had worker_timeout passed). A
     rollouts message replayed after its generation is over (a late duplicate) is ignored. The run ends with
     the same metrics as serl-train."""
     import json
@@ -250,7 +251,9 @@ def test_silent_node_is_reported_and_a_late_duplicate_is_ignored(reference, tmp_
     from std_msgs.msg import Float32MultiArray, String
 
     _, expected = reference
-    params = params_file(tmp_path / "params.yaml", heartbeat_timeout=2.0, worker_timeout=2.0)
+    # worker_timeout (6 s) above heartbeat_timeout (2 s) plus the coordinator's 1 s tick: the run waits on the
+    # stopped worker's job until both reports are out (with 2 s each, the run could end first: see below)
+    params = params_file(tmp_path / "params.yaml", heartbeat_timeout=2.0, worker_timeout=6.0, job_retry=2.0)
     ns = f"/stall_{os.getpid()}"
     pids = tmp_path / "workers.pid"
     ctx = rclpy.Context()
@@ -284,13 +287,18 @@ def test_silent_node_is_reported_and_a_late_duplicate_is_ignored(reference, tmp_
     node.create_subscription(String, f"{ns}/status", on_status, QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     node.create_subscription(Float32MultiArray, f"{ns}/rollouts", on_rollout, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
     replay = node.create_publisher(Float32MultiArray, f"{ns}/rollouts", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-    proc = start_system(params, tmp_path / "run", 2, "strict", ns, worker_pids=pids)
+    # the worker is stopped while a job of generation 3 is in its hands (it drops its first one on arrival,
+    # SERL_ROS_LOSE), so the run cannot end before the reports: a stop after a row could find it idle, and
+    # the rest of the run (about 1.5 s) be shorter than the supervision's 2 s
+    lose = ",".join(f"rollout_worker_2@jobs:job_id=g3-evaluate-{i}" for i in range(10))
+    proc = start_system(params, tmp_path / "run", 2, "strict", ns, worker_pids=pids, env_extra={"SERL_ROS_LOSE": lose})
+    log = tmp_path / "run.logs" / "rollout_worker_2.log"
     try:
         deadline = time.time() + 60
-        while time.time() < deadline and not ((tmp_path / "run" / "metrics.csv").exists() and len(rows(tmp_path / "run")) >= 2):
-            ex.spin_once(timeout_sec=0.1)
-        if seen["first_rollout"] is None or not (tmp_path / "run" / "metrics.csv").exists() or len(rows(tmp_path / "run")) < 2:
-            pytest.fail(f"no second generation within 60 s:\n{proc.out_path.read_text(errors='replace')[-3000:]}")
+        while time.time() < deadline and not (log.exists() and "lost the first jobs message" in log.read_text(errors="replace")):
+            ex.spin_once(timeout_sec=0.05)
+        if seen["first_rollout"] is None or "lost the first jobs message" not in log.read_text(errors="replace"):
+            pytest.fail(f"rollout_worker_2 got no job of generation 3 within 60 s:\n{proc.out_path.read_text(errors='replace')[-3000:]}")
         victim = int(pids.read_text().split()[1])
         os.kill(victim, signal.SIGSTOP)
         stopped_at[0] = time.monotonic()
@@ -427,6 +435,9 @@ def test_learner_restarted_by_hand_continues_the_run(reference, tmp_path):
         while "start the learner again from the checkpoint" not in coordinator_out.read_text(errors="replace"):
             assert time.time() < deadline, coordinator_out.read_text(errors="replace")[-3000:]
             time.sleep(0.2)
+        # (rows when the run stopped for the learner: 2, or 3 if the kill came after the learner's part of
+        # generation 3 and that generation's checkpoint then failed; it goes back either way)
+        stalled_at = len(rows(run))
         # as the coordinator's line says: the run's node_params.yaml (its config, namespace and run_dir)
         args = ["--ros-args", "--params-file", str(run / "node_params.yaml"), "-r", f"__ns:={ns}", "-r", "__node:=learner"]
         wrong = launch(ros2run("learner", *args), tmp_path / "wrong.out")  # no resume: must not be taken
@@ -435,7 +446,7 @@ def test_learner_restarted_by_hand_continues_the_run(reference, tmp_path):
         while "started from generation 0, not from the checkpoint" not in coordinator_out.read_text(errors="replace"):
             assert time.time() < deadline and proc.poll() is None, coordinator_out.read_text(errors="replace")[-3000:]
             time.sleep(0.2)
-        assert len(rows(run)) <= 2
+        assert len(rows(run)) == stalled_at, "the run went on with a learner that did not start from the checkpoint"
         stop_process_group(wrong)
         extra.append(launch(ros2run("learner", *args, "-p", f"resume:={run / 'checkpoint.pt'}"), tmp_path / "learner.out"))
         out = finish(proc)
@@ -462,7 +473,9 @@ def test_learner_killed_during_the_final_checkpoint_is_restarted(reference, tmp_
     part = run / ".checkpoint_parts" / f"gen-{last:06d}"
     env = {**os.environ, "SERL_ROS_LOSE": f"learner@control:checkpoint_dir={part}"}  # every learner misses it once
     coord = ros2run("coordinator", "--ros-args", "--params-file", str(params), "-p", f"namespace:={ns}", "-p", f"run_dir:={run}",
-                    "-p", "checkpoint_every:=1", "-p", "heartbeat_timeout:=2.0", "-p", "command_retry:=2.0")
+                    "-p", "checkpoint_every:=1", "-p", "heartbeat_timeout:=2.0", "-p", "command_retry:=6.0")
+    # (command_retry: the checkpoint command comes again after 6 s, and the learner is killed well before;
+    # with 2 s a slow kill could let the second copy through and the run end with no fault)
     proc = launch(coord, tmp_path / "run.out", env)
     try:
         deadline = time.time() + 120
