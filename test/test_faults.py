@@ -269,10 +269,15 @@ def test_a_coordinator_of_another_run_is_ignored_and_one_that_resumed_this_run_i
                   "-p", "checkpoint_every:=1"]
     procs = list(nodes)
     try:
+        # it misses the report of generation 3 (SERL_ROS_LOSE) and is killed while it waits for it: so the kill
+        # always comes mid-run (after a row, the rest of the run can take less than the test's reaction)
         first = launch(ros2run("coordinator", *coord_args, "-p", f"run_dir:={run}"), tmp_path / "first.out",
-                       {**os.environ, "SERL_ROS_RUN_KEY": key})
+                       {**os.environ, "SERL_ROS_RUN_KEY": key, "SERL_ROS_LOSE": "coordinator@generation_reports:generation=3"})
         procs.append(first)
-        wait_rows(run, 3, timeout=120)
+        deadline = time.time() + 120
+        while "lost the first generation_reports message with generation=3" not in (tmp_path / "first.out").read_text(errors="replace"):
+            assert time.time() < deadline and first.poll() is None, (tmp_path / "first.out").read_text(errors="replace")[-3000:]
+            time.sleep(0.05)
         os.kill(first.pid, signal.SIGKILL)  # the coordinator dies mid-run; the nodes go on waiting
         first.wait()
         # a coordinator of another run on the same namespace: the nodes drop its commands (another run's id)
