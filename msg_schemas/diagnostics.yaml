@@ -135,7 +135,7 @@ heartbeat:
       maxLength: 4000
       from: [evolution]
       read_by: []
-      description: the rollout workers lost during the generation in progress, comma separated
+      description: the rollout workers lost so far in the run (no heartbeat for worker_timeout), comma separated
     duplicate_results:
       type: integer
       minimum: 0
