@@ -190,3 +190,17 @@ def test_evolution_opens_a_jobs_topic_per_worker_heard_and_none_for_a_bad_name()
         assert ex.lost == ["rollout_worker_3"], "silent for worker_timeout: lost (once), though it held no job"
         ex.heartbeat("rollout_worker_3", True)
         assert ex.alive() == ["rollout_worker_3"] and ex.lost == ["rollout_worker_3"], "heard again: alive; the record stays"
+        # a heartbeat of a new worker that arrives while alive() runs (the executor's thread, between two items)
+        real = ex.sends["rollout_worker_3"]
+
+        class Arrives:
+            def __init__(self):
+                self.endpoint = self
+
+            def get_subscription_count(self):
+                ex.heartbeat("rollout_worker_4", True)
+                return real.endpoint.get_subscription_count()
+
+        ex.sends["rollout_worker_3"] = Arrives()
+        assert ex.alive() == ["rollout_worker_3"], "a worker heard during the look is seen at the next one"
+        ex.sends["rollout_worker_3"] = real

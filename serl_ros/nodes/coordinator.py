@@ -669,7 +669,9 @@ class Coordinator(SerlNode):
                 actor = self.actors.get(g)
                 if row.get("synced") and actor is not None:
                     self.recorder.write("rl_actor", actor)
-                self.actors = {k: v for k, v in self.actors.items() if k > g}
+                # in place, from a snapshot: on_actor (the executor's thread) may add a newer one meanwhile
+                for k in [k for k in list(self.actors) if k <= g]:
+                    del self.actors[k]
             done = bool(row["done"])
             if metrics["test_score"] == metrics["test_score"]:
                 self.test_score = metrics["test_score"]

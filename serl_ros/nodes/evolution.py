@@ -86,7 +86,9 @@ class RemoteExecutor:
 
     def alive(self) -> list[str]:
         now = time.monotonic()
-        return sorted(w for w, t in self.workers.items()
+        # a snapshot (one C-level copy): heartbeats add workers from the executor's thread while the generation's
+        # thread is in here, and iterating the dict itself would fail if one arrived between two items
+        return sorted(w for w, t in list(self.workers.items())
                       if now - t < self.timeout and self.sends[w].endpoint.get_subscription_count() > 0)
 
     def note_silent(self) -> None:
@@ -94,7 +96,7 @@ class RemoteExecutor:
         held a job (one that dies between two generations gets none, and would go unreported); logged once.
         It counts as alive again if it is heard again; `lost` is the record of the run."""
         now = time.monotonic()
-        for w, t in sorted(self.workers.items()):
+        for w, t in sorted(list(self.workers.items())):  # a snapshot, as in alive()
             if now - t >= self.timeout and w not in self.lost:
                 self.lost.append(w)
                 self.node.get_logger().error(f"rollout worker {w} lost (no heartbeat for {self.timeout:.0f} s); "
