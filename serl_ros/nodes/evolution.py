@@ -267,14 +267,18 @@ class RemoteLearner:
         """The learner takes them off `rollouts` itself; the next train request names them (in this order)."""
         self.expect_rl += [r.job_id for r in results]
 
-    def _check(self) -> None:
+    def _check(self) -> int:
+        """The attempt the requests go out under. Read before the check: a restore sets `aborting` before it
+        moves the node to the new attempt, so an abandoned generation never sends under the new attempt's ids."""
+        attempt = self.node.attempt
         if self.node.interrupted():  # a restore began: nothing more goes out for the abandoned generation
             raise RuntimeError("stopped before asking the learner")
+        return attempt
 
     def train(self, frames: int, t_frac: float, expect_kept: list[str] = ()) -> TrainReport:
-        self._check()
+        attempt = self._check()
         self.n += 1
-        rid = with_attempt(f"train-{self.node.trainer.generation}-{self.n}", self.node.attempt)
+        rid = with_attempt(f"train-{self.node.trainer.generation}-{self.n}", attempt)
         self.waiting_for = rid
         self.send_request({"request_id": rid, "op": "train", "generation": self.node.trainer.generation, "frames": frames,
                            "t_frac": t_frac, "expect_kept": list(expect_kept), "expect_rl": self.expect_rl})
@@ -291,11 +295,11 @@ class RemoteLearner:
                            math.nan if loss is None else float(loss), int(f["rb_rl"]), int(f["rb_pop"]))
 
     def gradient_optimize_many(self, requests: list[tuple[int, np.ndarray]]) -> list[np.ndarray]:
-        self._check()
+        attempt = self._check()
         g = self.node.trainer.generation
         ids = []
         for pos, (j, params) in enumerate(requests):  # one group: the learner applies GO to all of them at once
-            rid = with_attempt(f"go-{g}-{j}", self.node.attempt)
+            rid = with_attempt(f"go-{g}-{j}", attempt)
             ids.append(rid)
             with self.node.lock:
                 self.go_wanted.add(rid)
@@ -309,11 +313,11 @@ class RemoteLearner:
 
     def distill_many(self, requests: list) -> list[np.ndarray]:
         """pderl: the children of the distillation crossovers, made by the learner (answers on go_results)."""
-        self._check()
+        attempt = self._check()
         g = self.node.trainer.generation
         ids = []
         for slot, better, worse, states in requests:
-            rid = with_attempt(f"distil-{g}-{slot}", self.node.attempt)
+            rid = with_attempt(f"distil-{g}-{slot}", attempt)
             ids.append(rid)
             with self.node.lock:
                 self.go_wanted.add(rid)
@@ -452,6 +456,7 @@ class EvolutionNode(SerlNode):
         elif cmd == "restore" and int(f.get("attempt") or 0) > self.attempt:
             self.aborting.set()
             self.see_attempt(int(f["attempt"]))
+            self.state = "restoring"  # until _restore answers: a copy of this command is not acknowledged before
             self.todo.put(lambda: self._restore(f))
         elif cmd == "restore" and self.state == "ready":  # asked again (its ack may be lost)
             self._restore_ack(f, True, "")
@@ -459,6 +464,7 @@ class EvolutionNode(SerlNode):
             self.stop()
 
     def _generation(self) -> None:
+        released = False
         try:
             self.state = f"generation {self.trainer.generation + 1}"
             st = self.trainer.step()
@@ -469,16 +475,21 @@ class EvolutionNode(SerlNode):
             row["workers_lost"] = ";".join(self.remote_jobs.lost)
             row["done"] = int(self.trainer.done)
             self.last_report = {"generation": st.generation, "row": row, "attempt": self.attempt}
+            # ready before the report goes out: the coordinator's next run_generation can come back at once, and
+            # one that found us still busy would be ignored until command_retry
+            self.state, self.busy, released = "ready", False, True
             self.send_report(self.last_report)
-            self.state = "ready"
-        except RuntimeError as e:
-            if self.aborting.is_set():
+        except Exception as e:
+            if self.aborting.is_set():  # (a restore's reset can also meet a wait just returned: KeyError and such)
                 self.get_logger().warning(f"generation {self.trainer.generation} abandoned: the run goes back to a checkpoint")
+            elif not isinstance(e, RuntimeError):
+                raise
             elif not self.stopping.is_set():
                 self.state = "failed"
                 self.get_logger().error(f"generation failed: {e}")
         finally:
-            self.busy = False
+            if not released:
+                self.busy = False
 
     def new_attempt(self, k: int) -> None:
         """Runs in the executor thread, before any message of the new attempt is handled."""

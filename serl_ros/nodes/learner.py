@@ -193,9 +193,11 @@ class LearnerNode(SerlNode):
         self.send_ack({"node": "learner", "op": "restore", "generation": f["generation"], "path": f["checkpoint_dir"],
                        "ok": ok, "error": err})
 
-    def publish_actor(self, generation: int) -> None:
+    def publish_actor(self, generation: int, attempt: int | None = None) -> None:
+        """The actor, under `attempt` (default: the node's): a train request's actor goes out under the request's
+        attempt, so one finished after a restore arrived is dropped as old rather than taken as the new attempt's."""
         self.send_actor({"version": self.version, "updates": self.core.td3.total_updates, "generation": generation,
-                         "attempt": self.attempt},
+                         "attempt": self.attempt if attempt is None else attempt},
                         {"params": self.core.actor_params()})
 
     # ------------------------------------------------------------ work
@@ -250,7 +252,7 @@ class LearnerNode(SerlNode):
             rep = self.core.report(self.counters.pop("updates_since_report", 0), self.t_frac, float("nan"))
         self.trace("train_done", f["request_id"])
         self.version += 1
-        self.publish_actor(int(f["generation"]))
+        self.publish_actor(int(f["generation"]), attempt_of(f["request_id"]))
         self.send_report({"request_id": f["request_id"], "op": "train", "generation": f["generation"], "updates": rep.updates,
                           "m": rep.m, "critic_loss": None if rep.critic_loss != rep.critic_loss else rep.critic_loss,
                           "rb_rl": rep.rb_rl, "rb_pop": rep.rb_pop, "actor_version": self.version,
