@@ -204,3 +204,26 @@ def test_evolution_opens_a_jobs_topic_per_worker_heard_and_none_for_a_bad_name()
         ex.sends["rollout_worker_3"] = Arrives()
         assert ex.alive() == ["rollout_worker_3"], "a worker heard during the look is seen at the next one"
         ex.sends["rollout_worker_3"] = real
+
+
+def test_a_train_finished_after_a_restore_arrived_goes_out_under_its_own_attempt():
+    """The learner trains a request of attempt 0 while a restore (attempt 1) arrives on its executor thread:
+    the actor it publishes at the end is attempt 0's, so evolution drops it as old, instead of taking it as
+    attempt 1's (newer than the restored actor's version 0, which it would then drop: the abandoned attempt's
+    actor kept for generations)."""
+    from serl_ros.nodes.learner import LearnerNode
+
+    ns = f"/discattempt_{os.getpid()}"
+    with ros_in(ns) as (roles, nodes):
+        learner = LearnerNode()
+        nodes.append(learner)
+        evo = roles["evolution"]("evolution")
+        nodes.append(evo)
+        got = []
+        evo.subscribe("rl_actor", lambda h, seg: got.append(h), {"n_params": learner.shapes.n_params})
+        assert _spin_until(nodes, lambda: learner.send_actor.endpoint.get_subscription_count() > 0)
+        learner.see_attempt(1)  # the restore's command, handled while the request below was being trained
+        learner._train({"request_id": "train-1-1", "op": "train", "generation": 1, "frames": 10, "t_frac": 0.0,
+                        "expect_kept": [], "expect_rl": []})
+        assert _spin_until(nodes, lambda: bool(got)), "no rl_actor message"
+        assert [(h["attempt"], h["generation"]) for h in got] == [(0, 1)], got
