@@ -227,3 +227,24 @@ def test_a_train_finished_after_a_restore_arrived_goes_out_under_its_own_attempt
                         "expect_kept": [], "expect_rl": []})
         assert _spin_until(nodes, lambda: bool(got)), "no rl_actor message"
         assert [(h["attempt"], h["generation"]) for h in got] == [(0, 1)], got
+
+
+def test_a_restore_whose_attempt_the_node_already_saw_still_loads_the_checkpoint():
+    """Evolution can be moved to attempt k by the new learner's actor (or a job id of attempt k) before the
+    coordinator's `restore` of attempt k reaches it: that command must still load the checkpoint (queued for
+    the main thread, state `restoring`), not be answered at once as a copy of one already done; a copy that
+    comes while it restores is not answered either (the real answer comes when the restore is done)."""
+    from serl_ros.nodes.evolution import EvolutionNode
+
+    ns = f"/discrestore_{os.getpid()}"
+    with ros_in(ns) as (roles, nodes):
+        evo = EvolutionNode()
+        nodes.append(evo)
+        acks = []
+        evo.send_ack = acks.append  # what it would answer on checkpoint_acks
+        evo.see_attempt(1)  # the learner's actor of attempt 1 came first
+        f = {"command": "restore", "attempt": 1, "generation": 2, "checkpoint_dir": "/nowhere/checkpoint.pt"}
+        evo.on_command(f)
+        assert evo.state == "restoring" and evo.todo.qsize() == 1 and acks == [], (evo.state, acks)
+        evo.on_command(dict(f))  # a copy, while the restore is queued
+        assert evo.todo.qsize() == 1 and acks == [], acks

@@ -381,6 +381,7 @@ class EvolutionNode(SerlNode):
         self.data_retry = float(self.extra["data_retry"])
         self.asked_again: dict[str, float] = {}  # job id → when it was last sent again for the learner
         self.last_report: dict | None = None
+        self.restored_attempt = 0  # the newest attempt whose restore ran here (the node's attempt can move first)
         self.learner = RemoteLearner(self)
         self.filter = RemoteFilter(self)
         self.trainer = Trainer(self.cfg, self.remote_jobs, self.learner, self.filter, shapes=shapes_for(self.cfg))
@@ -453,7 +454,9 @@ class EvolutionNode(SerlNode):
             self.send_report(self.last_report)  # asked again for a generation already run: its report was lost
         elif cmd == "checkpoint":
             threading.Thread(target=self._checkpoint, args=(f,), daemon=True).start()
-        elif cmd == "restore" and int(f.get("attempt") or 0) > self.attempt:
+        elif cmd == "restore" and int(f.get("attempt") or 0) > self.restored_attempt and self.state != "restoring":
+            # (by the last restore run, not by self.attempt: the new learner's actor, or a job id of the new
+            # attempt, can move the node to it before this command arrives, and it must still load the checkpoint)
             self.aborting.set()
             self.see_attempt(int(f["attempt"]))
             self.state = "restoring"  # until _restore answers: a copy of this command is not acknowledged before
@@ -520,6 +523,8 @@ class EvolutionNode(SerlNode):
             ok, err = False, f"{type(e).__name__}: {e}"
         self.aborting.clear()
         self.last_report = None
+        if ok:
+            self.restored_attempt = max(self.restored_attempt, int(f.get("attempt") or 0))
         self.state = "ready" if ok else "failed"
         self.get_logger().warning(f"restored to generation {f['generation']} from {f['checkpoint_dir']} (attempt {self.attempt})"
                                   if ok else f"restore failed: {err}")
