@@ -17,7 +17,8 @@ import torch
 from nodesys import leftover_processes, stop_process_group
 from serl_ros.rundir import RunDir, RunDirError
 from serl_ros.train import main as train_main
-from test_node_system import algorithmic, finish, kill_learner, launch, params_file, ros2run, rows, same_run, wait_rows
+from test_node_system import (algorithmic, finish, kill_learner, launch, params_file, ros2run, rows, same_run, wait_for_text,
+                              wait_rows)
 
 
 @pytest.fixture(scope="module")
@@ -274,10 +275,7 @@ def test_a_coordinator_of_another_run_is_ignored_and_one_that_resumed_this_run_i
         first = launch(ros2run("coordinator", *coord_args, "-p", f"run_dir:={run}"), tmp_path / "first.out",
                        {**os.environ, "SERL_ROS_RUN_KEY": key, "SERL_ROS_LOSE": "coordinator@generation_reports:generation=3"})
         procs.append(first)
-        deadline = time.time() + 120
-        while "lost the first generation_reports message with generation=3" not in (tmp_path / "first.out").read_text(errors="replace"):
-            assert time.time() < deadline and first.poll() is None, (tmp_path / "first.out").read_text(errors="replace")[-3000:]
-            time.sleep(0.05)
+        wait_for_text(tmp_path / "first.out", "lost the first generation_reports message with generation=3", first)
         os.kill(first.pid, signal.SIGKILL)  # the coordinator dies mid-run; the nodes go on waiting
         first.wait()
         # a coordinator of another run on the same namespace: the nodes drop its commands (another run's id)

@@ -95,6 +95,16 @@ def wait_rows(run_dir: Path, n: int, timeout: float = 60) -> None:
     pytest.fail(f"fewer than {n} generations after {timeout} s")
 
 
+def wait_for_text(path: Path, text: str, proc: subprocess.Popen, timeout: float = 120) -> None:
+    """Until `text` is in the file at `path` (a node's log, a run's output); fails if `proc` exits first."""
+    deadline = time.time() + timeout
+    while not (path.exists() and text in path.read_text(errors="replace")):
+        if proc.poll() is not None or time.time() > deadline:
+            pytest.fail(f"no {text!r} in {path.name} ({'exited' if proc.poll() is not None else f'{timeout:.0f} s'}):\n"
+                        f"{proc.out_path.read_text(errors='replace')[-3000:]}")
+        time.sleep(0.05)
+
+
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> tuple[Path, list[dict]]:
     """serl-train on the same config: what strict mode must reproduce."""
@@ -193,11 +203,7 @@ def test_worker_killed_mid_generation_loses_no_evaluation(reference, tmp_path):
     lose = ",".join(f"rollout_worker_1@jobs:job_id=g3-evaluate-{i}" for i in range(10))
     proc = start_system(params, tmp_path / "run", 2, "strict", ns, "-p", "heartbeat_timeout:=2.0", worker_pids=pids,
                         env_extra={"SERL_ROS_LOSE": lose})
-    log = tmp_path / "run.logs" / "rollout_worker_1.log"
-    deadline = time.time() + 120
-    while time.time() < deadline and not (log.exists() and "lost the first jobs message" in log.read_text(errors="replace")):
-        assert proc.poll() is None, proc.out_path.read_text(errors="replace")[-3000:]
-        time.sleep(0.05)
+    wait_for_text(tmp_path / "run.logs" / "rollout_worker_1.log", "lost the first jobs message", proc)
     victim = int(pids.read_text().split()[0])
     os.kill(victim, signal.SIGKILL)
     out = finish(proc)
