@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from nodesys import leftover_processes, params_text, stop_process_group
+from nodesys import TINY, leftover_processes, params_text, stop_process_group
 from serl_ros import codec
 from serl_ros.core.metrics import TIMING_COLUMNS
 from serl_ros.train import main as train_main
@@ -93,6 +93,12 @@ def wait_rows(run_dir: Path, n: int, timeout: float = 60) -> None:
             return
         time.sleep(0.1)
     pytest.fail(f"fewer than {n} generations after {timeout} s")
+
+
+def drop_first_job(worker: str, generation: int) -> str:
+    """A SERL_ROS_LOSE spec: `worker` drops the first copy of each evaluation job of `generation` it gets (as
+    if lost on the way), so a test can act while that job is in its hands; the copies sent again pass."""
+    return ",".join(f"{worker}@jobs:job_id=g{generation}-evaluate-{i}" for i in range(TINY["population_size"]))
 
 
 def wait_for_text(path: Path, text: str, proc: subprocess.Popen, timeout: float = 120) -> None:
@@ -200,7 +206,7 @@ def test_worker_killed_mid_generation_loses_no_evaluation(reference, tmp_path):
     params, expected = reference
     ns = f"/kill_{os.getpid()}"
     pids = tmp_path / "workers.pid"
-    lose = ",".join(f"rollout_worker_1@jobs:job_id=g3-evaluate-{i}" for i in range(10))
+    lose = drop_first_job("rollout_worker_1", 3)
     proc = start_system(params, tmp_path / "run", 2, "strict", ns, "-p", "heartbeat_timeout:=2.0", worker_pids=pids,
                         env_extra={"SERL_ROS_LOSE": lose})
     wait_for_text(tmp_path / "run.logs" / "rollout_worker_1.log", "lost the first jobs message", proc)
@@ -296,7 +302,7 @@ def test_silent_node_is_reported_and_a_late_duplicate_is_ignored(reference, tmp_
     # the worker is stopped while a job of generation 3 is in its hands (it drops its first one on arrival,
     # SERL_ROS_LOSE), so the run cannot end before the reports: a stop after a row could find it idle, and
     # the rest of the run (about 1.5 s) be shorter than the supervision's 2 s
-    lose = ",".join(f"rollout_worker_2@jobs:job_id=g3-evaluate-{i}" for i in range(10))
+    lose = drop_first_job("rollout_worker_2", 3)
     proc = start_system(params, tmp_path / "run", 2, "strict", ns, worker_pids=pids, env_extra={"SERL_ROS_LOSE": lose})
     log = tmp_path / "run.logs" / "rollout_worker_2.log"
     try:
