@@ -48,6 +48,7 @@ setup(
     name=PACKAGE_NAME,
     version=VERSION,
     packages=find_packages(exclude=["test", "test.*"]),
+    package_data={"serl_ros.core": ["td3_kernel.cpp"]},  # the compiled TD3 update's source (core/kernel.py)
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE_NAME}"]),
         (f"share/{PACKAGE_NAME}", ["package.xml"]),

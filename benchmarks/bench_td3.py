@@ -2,8 +2,10 @@
 
 Hopper shapes (obs 11, act 3), 256-256, batch 256. The raw loop is TD3 the plain way people write it
 (Fujimoto-style: default ``torch.optim.Adam``, ``zero_grad()``, a Python loop for the soft update).
-Both sides sample their batch from the same kind of preloaded ReplayBuffer each step, so only the update
-differs. Rounds alternate A/B/A/B in one process; the median of project/raw per round pair is reported.
+A third side is the project's own Python update (``SERL_ROS_TD3_KERNEL=python``: the same numbers as the
+compiled update the project runs by default, core/kernel.py), so the compiled kernel's share shows.
+All sides sample their batch from the same kind of preloaded ReplayBuffer each step, so only the update
+differs. Rounds alternate project/raw/python in one process; the median of each ratio per round is reported.
 
 Distance to the hardware: the script counts the GEMM work of one update (``update_flops``: every matrix
 product of the forward and backward passes, 404 MFLOP for these shapes; elementwise work and Adam left out)
@@ -169,10 +171,16 @@ def main() -> None:
                (torch.rand(n) < 0.01).float())
         return rb
 
-    rb_a, rb_b = filled_buffer(), filled_buffer()
-    g_a, g_b = torch.Generator().manual_seed(1), torch.Generator().manual_seed(1)
+    rb_a, rb_b, rb_c = filled_buffer(), filled_buffer(), filled_buffer()
+    g_a, g_b, g_c = (torch.Generator().manual_seed(1) for _ in range(3))
 
     project = TD3(OBS, ACT, MAX_A, TD3Config(), seed=0)
+    chosen = os.environ.get("SERL_ROS_TD3_KERNEL", "auto")
+    os.environ["SERL_ROS_TD3_KERNEL"] = "python"
+    python_update = TD3(OBS, ACT, MAX_A, TD3Config(), seed=0)
+    os.environ["SERL_ROS_TD3_KERNEL"] = chosen
+    print(f"project update: {'compiled (core/td3_kernel.cpp)' if project._kernel is not None else 'Python'} "
+          f"(SERL_ROS_TD3_KERNEL={chosen})")
     raw = RawTD3()
 
     def step_project():
@@ -183,24 +191,35 @@ def main() -> None:
         b = rb_b.sample(BATCH, g_b)
         raw.train(b.obs, b.act, b.rew, b.next_obs, b.done)
 
+    def step_python():
+        b = rb_c.sample(BATCH, g_c)
+        python_update.update(b.obs, b.act, b.rew, b.next_obs, b.done)
+
     run_for(step_project, args.warmup)
     run_for(step_raw, args.warmup)
+    run_for(step_python, args.warmup)
 
-    ratios, rates_a, rates_b = [], [], []
+    ratios, ratios_py, ratios_kernel, rates_a, rates_b, rates_c = [], [], [], [], [], []
     for r in range(args.rounds):
         a = run_for(step_project, args.seconds)
         b = run_for(step_raw, args.seconds)
+        c = run_for(step_python, args.seconds)
         ratios.append(a / b)
+        ratios_py.append(c / b)
+        ratios_kernel.append(a / c)
         rates_a.append(a)
         rates_b.append(b)
-        print(f"round {r + 1}: project {a:7.1f} upd/s   raw {b:7.1f} upd/s   ratio {a / b:.3f}")
-    print(f"median ratio project/raw: {statistics.median(ratios):.3f}  (issue 13's goal: >= 1.8)")
+        rates_c.append(c)
+        print(f"round {r + 1}: project {a:7.1f} upd/s   raw {b:7.1f} upd/s   python {c:7.1f} upd/s   "
+              f"project/raw {a / b:.3f}   python/raw {c / b:.3f}")
+    print(f"median ratio project/raw: {statistics.median(ratios):.3f}  (issue 13's goal: >= 1.8); "
+          f"python/raw {statistics.median(ratios_py):.3f}; project/python {statistics.median(ratios_kernel):.3f}")
     flops = update_flops(OBS, ACT, (256, 256), BATCH)
     peak_dom, peak_big = gemm_peak(BATCH, 256, 256), gemm_peak(1024, 1024, 1024)
     peak = max(peak_dom, peak_big)
     print(f"GEMM work per update {flops / 1e6:.0f} MFLOP; measured GEMM peak ({torch.get_num_threads()} threads): "
           f"{peak_dom:.1f} GFLOP/s at {BATCH}x256x256, {peak_big:.1f} GFLOP/s at 1024^3")
-    for name, rates in (("project", rates_a), ("raw", rates_b)):
+    for name, rates in (("project", rates_a), ("raw", rates_b), ("python", rates_c)):
         g = statistics.median(rates) * flops / 1e9
         print(f"  {name:8s} {statistics.median(rates):7.1f} upd/s = {g:6.1f} GFLOP/s = {100 * g / peak:4.1f} % of the "
               f"measured peak ({100 * g / peak_dom:4.1f} % of the {BATCH}x256x256 rate); "

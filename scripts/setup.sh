@@ -13,7 +13,12 @@
 #              serl_ros/ config/ msg_schemas/ resource/ nor setup.py setup.cfg package.xml changed (the
 #              hash is kept in install/.serl_ros_build.sha256). A rebuild starts from a clean
 #              build/serl_ros and install/serl_ros, so deleted files do not linger in install/.
-#   4. env:    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless already set (going multi-machine is an
+#   4. kernel: the compiled TD3 update (serl_ros/core/kernel.py, `python -m serl_ros.core.kernel`), built
+#              into ~/.cache/serl_ros/kernels (or $SERL_ROS_KERNEL_DIR) when its source or the requirements
+#              changed or the built file is gone (about 40 s, once); skipped with SERL_ROS_TD3_KERNEL=python.
+#              A machine without a C++ compiler gets a warning, not an error: TD3 then runs its Python
+#              update (the same numbers, about 15 % slower).
+#   5. env:    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless already set (going multi-machine is an
 #              explicit choice: SUBNET plus one ROS_DOMAIN_ID), ROS_LOG_DIR=<repo>/log/ros unless set,
 #              the venv's bin first on PATH, install/setup.bash sourced (AMENT_PREFIX_PATH, PYTHONPATH),
 #              and the venv appended to AMENT_PREFIX_PATH so its ROS packages are in the ament index.
@@ -46,7 +51,7 @@ _serl_ros_build_hash() {  # hash of everything the build depends on, plus where 
   ) | sha256sum | cut -d' ' -f1
 }
 
-# Steps 1-3, in a subshell holding a lock so that concurrent setups do not build over each other.
+# Steps 1-4, in a subshell holding a lock so that concurrent setups do not build over each other.
 _serl_ros_prepare() {
   local repo="$1" venv="$2"
   local logdir="$repo/log/serl_ros_setup"
@@ -119,6 +124,29 @@ _serl_ros_prepare() {
       note=", with warnings: see $repo/log/latest_build/serl_ros/stderr.log"
     fi
     _serl_ros_say "build ok ($((SECONDS - t0)) s$note)"
+  fi
+
+  # 4. the compiled TD3 update
+  if [[ "${SERL_ROS_TD3_KERNEL:-auto}" == python ]]; then
+    _serl_ros_say "kernel skipped (SERL_ROS_TD3_KERNEL=python)"
+    return 0
+  fi
+  local kern_stamp="$repo/install/.serl_ros_kernel" kern_sha kern_so
+  kern_sha="$({ cat "$repo/serl_ros/core/td3_kernel.cpp" "$repo/serl_ros/core/kernel.py"; echo "$req_sha ${SERL_ROS_KERNEL_DIR:-$HOME}"; } \
+              | sha256sum | cut -d' ' -f1)" || return 1
+  kern_so="$(sed -n 2p "$kern_stamp" 2>/dev/null)"
+  if [[ -f "$kern_stamp" && "$(head -n 1 "$kern_stamp")" == "$kern_sha" && -n "$kern_so" && -f "$kern_so" ]]; then
+    _serl_ros_say "kernel ok (cached)"
+  else
+    local t0=$SECONDS
+    rm -f "$kern_stamp"
+    if (cd "$repo" && "$venv/bin/python" -m serl_ros.core.kernel >"$logdir/kernel.log" 2>&1); then
+      kern_so="$(sed -n 's/^serl_ros: TD3 kernel ok (\(.*\))$/\1/p' "$logdir/kernel.log")"
+      printf '%s\n%s\n' "$kern_sha" "$kern_so" >"$kern_stamp"
+      _serl_ros_say "kernel ok ($((SECONDS - t0)) s)"
+    else
+      echo "serl_ros: WARNING: the compiled TD3 update could not be built, so TD3 runs its Python update (the same numbers, slower): $(tail -n 1 "$logdir/kernel.log")" >&2
+    fi
   fi
 }
 

@@ -185,6 +185,9 @@ def test_data_folder_installed(workspace: Workspace, folder: str):
 def test_python_package_installed(workspace: Workspace):
     assert (workspace.site_packages / PACKAGE / "__init__.py").is_file()
     assert (workspace.site_packages / PACKAGE / "ament.py").is_file()
+    # the compiled TD3 update is built from its installed source (core/kernel.py)
+    kernel_src = workspace.site_packages / PACKAGE / "core" / "td3_kernel.cpp"
+    assert kernel_src.read_bytes() == (workspace.src / PACKAGE / "core" / "td3_kernel.cpp").read_bytes()
     assert not (workspace.site_packages / "test").exists(), "the test folder must not be installed as a package"
 
 

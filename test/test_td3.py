@@ -137,13 +137,16 @@ def test_policy_delay_actor_and_targets_change_every_second_update():
     assert _same(after2[0], after3[0]) and _same(after2[1], after3[1]) and _same(after2[3], after3[3])
 
 
-def test_the_written_out_gradients_are_autograds():
+def test_the_written_out_gradients_are_autograds(monkeypatch):
     """TD3.update computes its gradients without autograd. The same step done the plain way (autograd on the
     module's own forward passes: MSE(Q1, y) + MSE(Q2, y), then -mean Q1(s, mu(s)) after the critic's Adam
     step) gives the same loss, the same gradients of every critic and actor parameter, and the same networks
-    and targets afterwards (three layers, max_action 1.5, policy_delay 1 so that one update does both)."""
+    and targets afterwards (three layers, max_action 1.5, policy_delay 1 so that one update does both).
+    The Python update, which leaves the gradients in .grad (the compiled one equals it to the bit:
+    test_td3_kernel.py)."""
     import copy
 
+    monkeypatch.setenv("SERL_ROS_TD3_KERNEL", "python")
     import torch.nn.functional as F
 
     cfg = TD3Config(hidden=(8, 6), policy_delay=1)

@@ -35,6 +35,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from . import kernel as _kernel
 from .adam import Adam
 
 __all__ = ["TD3Config", "Actor", "Critic", "make_actor", "make_critic", "TD3", "mlp", "derive_seed", "load_flat"]
@@ -394,6 +395,12 @@ class TD3:
         self._noise_std = cfg.policy_noise * self.max_action
         self._noise_clip = cfg.noise_clip * self.max_action
         self._nan = torch.tensor(float("nan"), device=self.device)
+        # the compiled update (core/kernel.py, SERL_ROS_TD3_KERNEL): the same operations as below, in C++
+        module = _kernel.kernel_for(self.device)
+        self._kernel = module.td3_update if module is not None else None  # (a function: an agent can be deep-copied)
+        self._workspace = module.Workspace() if module is not None else None
+        self._A_flat = [t for wb in self._A for t in wb]
+        self._At_flat = [t for wb in self._At for t in wb]
 
     # ------------------------------------------------------------------ update
     def update(self, obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor, next_obs: torch.Tensor,
@@ -412,6 +419,8 @@ class TD3:
             if self._noise_std != 1.0:
                 noise.mul_(self._noise_std)
             noise.clamp_(-self._noise_clip, self._noise_clip)
+            if self._kernel is not None and self._critic_gradients is critic_gradients and self._actor_gradients is actor_gradients:
+                return self._kernel_update(obs, act, rew, next_obs, done, noise)
             critic_loss, gw, gb = self._critic_gradients(obs, act, rew, next_obs, done, noise, self._At, self._TW, self._Tb,
                                                          self._W, self._b, cfg.gamma, self.max_action)
             for p, gr in zip(self._critic_params, gw + gb):
@@ -428,6 +437,20 @@ class TD3:
                 torch._foreach_lerp_(self._tgt, self._src, cfg.tau)  # theta' += tau (theta - theta')
         return {"critic_loss": critic_loss, "actor_loss": actor_loss}
 
+    def _kernel_update(self, obs, act, rew, next_obs, done, noise) -> dict[str, torch.Tensor]:
+        """``update``'s steps after the noise, as one call of the compiled kernel (core/td3_kernel.cpp)."""
+        cfg, co, ao = self.cfg, self.critic_opt, self.actor_opt
+        self.total_updates += 1
+        policy = self.total_updates % cfg.policy_delay == 0
+        cs = [co._state(i) for i in range(len(co.params))]
+        as_ = [ao._state(i) for i in range(len(ao.params))] if policy else []
+        out = self._kernel(
+            self._workspace, obs, act, rew, next_obs, done, noise, self._A_flat, self._At_flat, self._W, self._b,
+            self._TW, self._Tb, [s["exp_avg"] for s in cs], [s["exp_avg_sq"] for s in cs], [s["step"] for s in cs],
+            [s["exp_avg"] for s in as_], [s["exp_avg_sq"] for s in as_], [s["step"] for s in as_], self._src, self._tgt,
+            cfg.gamma, self.max_action, cfg.tau, policy, [co.lr, *co.betas, co.eps], [ao.lr, *ao.betas, ao.eps])
+        return {"critic_loss": out[0], "actor_loss": out[1] if policy else self._nan}
+
     @torch.no_grad()
     def act(self, obs: np.ndarray | torch.Tensor) -> np.ndarray:
         """Deterministic action(s) mu(s) as numpy (noise-free; callers add exploration noise)."""
@@ -436,6 +459,16 @@ class TD3:
         return (a[0] if o.ndim == 1 else a).cpu().numpy()
 
     # ------------------------------------------------------------------ state
+    def __deepcopy__(self, memo: dict) -> "TD3":
+        """An independent agent in the same state. (copy.deepcopy's field-by-field copy gave the cached
+        views of the parameters, ``_A`` and the others, storage of their own: the copy's updates then read
+        weights that its optimizers never changed.)"""
+        other = TD3(self.obs_dim, self.act_dim, self.max_action, copy.deepcopy(self.cfg, memo), seed=self.seed,
+                    device=self.device)
+        other.load_state_dict(self.state_dict())
+        memo[id(self)] = other
+        return other
+
     def state_dict(self) -> dict:
         """Everything needed for an exact resume; only tensors, numbers and strings (weights_only-safe)."""
         return {
