@@ -30,6 +30,17 @@ static Tensor relu_bw(Workspace& ws, size_t k, const Tensor& g, const Tensor& ou
   return at::threshold_backward_out(r, g, out, 0.0);
 }
 
+// Adam's step counters += 1, what core/adam.py's `torch._foreach_add_(steps, 1)` does to the float32
+// counters, without its per-tensor scalar conversions (about 20 us a step; the same float addition).
+static void count_step(const TL& steps) {
+  for (const Tensor& s : steps) {
+    if (s.device().is_cpu() && s.scalar_type() == at::kFloat && s.numel() == 1 && s.is_contiguous())
+      *s.data_ptr<float>() += 1.0f;
+    else
+      s.add_(1);
+  }
+}
+
 std::vector<Tensor> td3_update(Workspace& ws, Tensor obs, Tensor act, Tensor rew, Tensor next_obs, Tensor done, Tensor noise,
     TL A, TL At, TL W, TL b, TL TW, TL Tb,
     TL cm, TL cv, TL cs, TL am, TL av, TL as_, TL src, TL tgt,
@@ -94,7 +105,7 @@ std::vector<Tensor> td3_update(Workspace& ws, Tensor obs, Tensor act, Tensor rew
   }
   TL cparams(W);
   cparams.insert(cparams.end(), b.begin(), b.end());
-  at::_foreach_add_(cs, 1);
+  count_step(cs);
   at::_fused_adam_(cparams, grads, cm, cv, {}, cs, copt[0], copt[1], copt[2], 0.0, copt[3], false, false, std::nullopt, std::nullopt);
   if (!policy_step) return {closs};
   // ---- actor
@@ -149,7 +160,7 @@ std::vector<Tensor> td3_update(Workspace& ws, Tensor obs, Tensor act, Tensor rew
       ga = at::threshold_backward_out(ga, ga, aacts[i], 0.0);
     }
   }
-  at::_foreach_add_(as_, 1);
+  count_step(as_);
   at::_fused_adam_(A, agr, am, av, {}, as_, aopt[0], aopt[1], aopt[2], 0.0, aopt[3], false, false, std::nullopt, std::nullopt);
   at::_foreach_lerp_(tgt, src, tau);
   return {closs, aloss};
