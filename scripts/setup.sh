@@ -14,8 +14,9 @@
 #              hash is kept in install/.serl_ros_build.sha256). A rebuild starts from a clean
 #              build/serl_ros and install/serl_ros, so deleted files do not linger in install/.
 #   4. kernel: the compiled TD3 update (serl_ros/core/kernel.py, `python -m serl_ros.core.kernel`), built
-#              into ~/.cache/serl_ros/kernels (or $SERL_ROS_KERNEL_DIR) when its source or the requirements
-#              changed or the built file is gone (about 40 s, once); skipped with SERL_ROS_TD3_KERNEL=python.
+#              into build/serl_ros_kernels (SERL_ROS_KERNEL_DIR, exported for the caller; set it to build
+#              elsewhere) when its source or the requirements changed or the built file is gone (about
+#              40 s, once); skipped with SERL_ROS_TD3_KERNEL=python.
 #              A machine without a C++ compiler gets a warning, not an error: TD3 then runs its Python
 #              update (the same numbers, about 15 % slower).
 #   5. env:    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless already set (going multi-machine is an
@@ -132,7 +133,7 @@ _serl_ros_prepare() {
     return 0
   fi
   local kern_stamp="$repo/install/.serl_ros_kernel" kern_sha kern_so
-  kern_sha="$({ cat "$repo/serl_ros/core/td3_kernel.cpp" "$repo/serl_ros/core/kernel.py"; echo "$req_sha ${SERL_ROS_KERNEL_DIR:-$HOME}"; } \
+  kern_sha="$({ cat "$repo/serl_ros/core/td3_kernel.cpp" "$repo/serl_ros/core/kernel.py"; echo "$req_sha $SERL_ROS_KERNEL_DIR"; } \
               | sha256sum | cut -d' ' -f1)" || return 1
   kern_so="$(sed -n 2p "$kern_stamp" 2>/dev/null)"
   if [[ -f "$kern_stamp" && "$(head -n 1 "$kern_stamp")" == "$kern_sha" && -n "$kern_so" && -f "$kern_so" ]]; then
@@ -156,6 +157,8 @@ _serl_ros_main() {
   venv="$repo/.venv"
 
   mkdir -p "$repo/log" || return 1
+  # the compiled TD3 update's builds (serl_ros/core/kernel.py) live beside build/ unless the caller says where
+  export SERL_ROS_KERNEL_DIR="${SERL_ROS_KERNEL_DIR:-$repo/build/serl_ros_kernels}"
   if command -v flock >/dev/null 2>&1; then
     (flock 9 || exit 1; _serl_ros_prepare "$repo" "$venv") 9>"$repo/log/.serl_ros_setup.lock" || return 1
   else

@@ -11,7 +11,8 @@ Both give the same numbers to the bit (test_td3_kernel.py); the compiled one is 
 CUDA devices always run the Python update (the kernel is not tested there).
 
 The build (torch.utils.cpp_extension, about 35 s on 2 cores, once) goes to
-``$SERL_ROS_KERNEL_DIR`` or ``~/.cache/serl_ros/kernels``, in a folder named by a hash of the source, the
+``$SERL_ROS_KERNEL_DIR`` (scripts/setup.sh sets it to the repository's ``build/serl_ros_kernels``) or
+``~/.cache/serl_ros/kernels``, in a folder named by a hash of the source, the
 torch version and the Python version, so a changed source or torch gets its own build; a file lock keeps
 processes that start together from building twice. ``python -m serl_ros.core.kernel`` builds it ahead
 (scripts/setup.sh does) and prints where it is.
