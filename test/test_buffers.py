@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from serl_ros.core.buffers import (Batch, ReplayBuffer, mixed_counts, mixing_ratio, sample_mixed,
-                                   sample_union)
+                                   sample_union, sample_union_obs)
 
 
 def _traj(values, obs_dim=1, act_dim=1):
@@ -167,6 +167,24 @@ def test_sample_union_proportional_and_empty_sides():
     assert n == 64 and b.rew.eq(1).all()
     with pytest.raises(ValueError):
         sample_union(empty, ReplayBuffer(10, 1, 1), 64, g)
+
+
+def test_sample_union_with_one_side_empty_takes_the_one_draw_over_the_other():
+    """With one buffer empty the batch is the other's rows at the union's one randint, in its order: what the
+    general split gives (its shortcut must not change a TD3 run), for sample_union and sample_union_obs."""
+    rb, empty = ReplayBuffer(500, 1, 1), ReplayBuffer(10, 1, 1)
+    rb.add(*_traj(range(500)))  # every row its own
+    for rl, pop in ((rb, empty), (empty, rb)):
+        for draw in (sample_union, sample_union_obs):
+            g, ref = torch.Generator().manual_seed(7), torch.Generator().manual_seed(7)
+            out = draw(rl, pop, 96, g)
+            idx = torch.randint(0, 500, (96,), generator=ref)
+            obs = out if draw is sample_union_obs else out[0].obs
+            assert torch.equal(obs, rb.obs[idx]), (rl is rb, draw.__name__)
+            if draw is sample_union:
+                assert out[1] == (96 if rl is rb else 0)
+                assert torch.equal(out[0].rew, rb.rew[idx]) and torch.equal(out[0].next_obs, rb.next_obs[idx])
+            assert torch.equal(g.get_state(), ref.get_state())  # one draw, nothing more
 
 
 # ---------------------------------------------------------------------- save / load

@@ -84,7 +84,7 @@ class ReplayBuffer:
 
     def _fields(self, rows: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """Column views of rows of ``self.rows``' layout: obs, act, rew, next_obs, done."""
-        obs, act, rew, next_obs, done = rows.split(self._widths, 1)
+        obs, act, rew, next_obs, done = rows.split_with_sizes(self._widths, 1)  # (Tensor.split's Python wrapper: ~40 us)
         return obs, act, rew.squeeze(1), next_obs, done.squeeze(1)
 
     def batch_of_rows(self, rows: torch.Tensor) -> Batch:
@@ -255,6 +255,10 @@ def _union_indices(rb_rl: ReplayBuffer, rb_pop: ReplayBuffer, batch: int,
     if n_rl + n_pop == 0:
         raise ValueError("sample_union: both buffers are empty")
     idx = torch.randint(0, n_rl + n_pop, (batch,), generator=generator)
+    if n_pop == 0:  # every index is RB_rl's (TD3, or before the population's first data): the same split without
+        return idx, idx[:0]  # the two boolean selections, about 140 us of a TD3 step
+    if n_rl == 0:
+        return idx[:0], idx
     from_rl = idx < n_rl
     return idx[from_rl], idx[~from_rl] - n_rl
 
