@@ -18,7 +18,7 @@
 #              elsewhere) when its source or the requirements changed or the built file is gone (about
 #              40 s, once); skipped with SERL_ROS_TD3_KERNEL=python.
 #              A machine without a C++ compiler gets a warning, not an error: TD3 then runs its Python
-#              update (the same numbers, about 15 % slower).
+#              update (the same numbers, 8–15 % slower per update).
 #   5. env:    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless already set (going multi-machine is an
 #              explicit choice: SUBNET plus one ROS_DOMAIN_ID), ROS_LOG_DIR=<repo>/log/ros unless set,
 #              the venv's bin first on PATH, install/setup.bash sourced (AMENT_PREFIX_PATH, PYTHONPATH),

@@ -100,12 +100,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.list_params:
         _list_params()
         return 0
+    from .core.kernel import choice as kernel_choice
     from .rundir import CheckpointClock, RunDir, RunDirError, default_run_dir  # torch: only once the arguments parsed
 
     try:
         if args.generations is not None and args.generations < 1:
             raise ConfigError("--generations must be >= 1")
         overrides = parse_set(args.set)
+        kernel_choice()  # SERL_ROS_TD3_KERNEL, checked before a run directory is made or loaded
         if args.resume:
             if args.config:
                 raise ConfigError("--resume takes its config from the run directory; drop --config")

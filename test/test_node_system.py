@@ -608,6 +608,18 @@ def test_bad_system_parameter_is_refused(tmp_path, node, param, value, message):
     assert not run.exists()
 
 
+@pytest.mark.parametrize("node", ["coordinator", "learner"])
+def test_a_wrong_td3_kernel_choice_stops_a_node_at_start(tmp_path, node):
+    """SERL_ROS_TD3_KERNEL (core/kernel.py), which the learner's TD3 reads, is checked with the parameters by
+    every node: the coordinator stops before it spawns anything, the learner before it builds its TD3."""
+    run = tmp_path / "run"
+    proc = subprocess.run(ros2run(node, "--ros-args", "-p", f"run_dir:={run}", "-p", f"namespace:=/badkernel_{os.getpid()}"),
+                          capture_output=True, text=True, timeout=60, env={**os.environ, "SERL_ROS_TD3_KERNEL": "fast"})
+    assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "bad parameter: SERL_ROS_TD3_KERNEL='fast': must be one of auto, cpp, python" in proc.stdout + proc.stderr
+    assert not run.exists()
+
+
 def test_failed_run_exits_nonzero(tmp_path):
     """A run that fails (here: spawn:=false and no other node appears within start_timeout) says why and
     exits 1, so a shell script can tell it from a finished run (exit 0)."""

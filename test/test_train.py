@@ -187,6 +187,21 @@ def test_bad_parameters_are_refused_before_running(setting, words, tmp_path, cap
     assert not d.exists()
 
 
+@pytest.mark.parametrize("resume", [False, True])
+def test_a_wrong_td3_kernel_choice_is_refused_before_running(resume, reference_run, tmp_path, capsys, monkeypatch):
+    """SERL_ROS_TD3_KERNEL (core/kernel.py) is checked with the parameters: exit 2, a line naming it and its
+    choices, no run directory made and none touched."""
+    monkeypatch.setenv("SERL_ROS_TD3_KERNEL", "fast")
+    d = tmp_path / "bad"
+    before = sorted(p.name for p in reference_run.iterdir()) if resume else None
+    assert main(["--resume", str(reference_run)] if resume else _args(d)) == 2
+    err = capsys.readouterr().err
+    assert "SERL_ROS_TD3_KERNEL='fast': must be one of auto, cpp, python" in err, err
+    assert not d.exists()
+    if resume:
+        assert sorted(p.name for p in reference_run.iterdir()) == before
+
+
 def test_missing_config_file(tmp_path, capsys):
     assert main(["--config", str(tmp_path / "nope.yaml")]) == 2
     assert "nope.yaml" in capsys.readouterr().err

@@ -10,7 +10,7 @@
 Both give the same numbers to the bit (test_td3_kernel.py); the compiled one is faster (docs/results.md).
 CUDA devices always run the Python update (the kernel is not tested there).
 
-The build (torch.utils.cpp_extension, about 35 s on 2 cores, once) goes to
+The build (torch.utils.cpp_extension, 35–50 s on 2 cores, once) goes to
 ``$SERL_ROS_KERNEL_DIR`` (scripts/setup.sh sets it to the repository's ``build/serl_ros_kernels``) or
 ``~/.cache/serl_ros/kernels``, in a folder named by a hash of the source, the
 torch version and the Python version, so a changed source or torch gets its own build; a file lock keeps
@@ -28,8 +28,12 @@ import logging
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
+from .config import ConfigError
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["CHOICES", "choice", "load", "kernel_for"]
 
@@ -41,16 +45,19 @@ _cache: dict[str, object] = {}  # "module" or "error" once decided in this proce
 
 
 def choice() -> str:
-    """``SERL_ROS_TD3_KERNEL``, checked."""
+    """``SERL_ROS_TD3_KERNEL``, checked (ConfigError; serl-train and every node check it at start, before any
+    work). No torch import: the nodes call it while they join the ROS graph."""
     value = os.environ.get("SERL_ROS_TD3_KERNEL", "auto").strip().lower() or "auto"
     if value not in CHOICES:
-        raise ValueError(f"SERL_ROS_TD3_KERNEL={os.environ.get('SERL_ROS_TD3_KERNEL')!r}: must be one of {', '.join(CHOICES)} "
+        raise ConfigError(f"SERL_ROS_TD3_KERNEL={os.environ.get('SERL_ROS_TD3_KERNEL')!r}: must be one of {', '.join(CHOICES)} "
                          "(auto: the compiled TD3 update when it can be built, python: always the Python one)")
     return value
 
 
 def build_dir() -> Path:
     """Where this source, torch and Python's build lives."""
+    import torch
+
     root = Path(os.environ.get("SERL_ROS_KERNEL_DIR") or Path.home() / ".cache" / "serl_ros" / "kernels")
     h = hashlib.sha256(SOURCE.read_bytes())
     h.update(f"{torch.__version__}|{sys.version}".encode())
@@ -99,7 +106,7 @@ def _build(out: Path) -> None:
     if not any((Path(d) / cxx).is_file() for d in os.environ.get("PATH", "").split(os.pathsep)) and not Path(cxx).is_file():
         raise RuntimeError(f"building the TD3 kernel needs a C++ compiler ({cxx!r} is not on PATH; install g++ or set CXX)")
     (out / "lock").unlink(missing_ok=True)  # a baton left by a build that was killed (we hold the flock)
-    _log.warning("building the TD3 update kernel into %s (once, about half a minute)", out)
+    _log.warning("building the TD3 update kernel into %s (once, about 40 s)", out)
     try:
         cpp_extension.load(NAME, [str(SOURCE)], build_directory=str(out), extra_cflags=["-O2"], verbose=False)
     except Exception as e:  # a compiler error: say where the log is

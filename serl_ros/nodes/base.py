@@ -29,6 +29,7 @@ from ..codec import (CodecError, DropCounter, check_size, decode, decode_json, e
 from ..bag import RECORDED
 from ..core.config import (FIELDS, SYSTEM, ConfigError, from_dict, param_help, param_type, ros_bounds, system_help,
                            system_values)
+from ..core.kernel import choice as kernel_choice
 from .auth import KEY_ENV, KEY_FILE, RunKey
 from .faults import Faults, LoseOnce
 from .ids import attempt_of
@@ -84,6 +85,7 @@ class SerlNode(Node):
         try:
             self.extra: dict[str, Any] = system_values({p: self.get_parameter(p).value for p in SYSTEM})
             self.cfg = from_dict(values)
+            kernel_choice()  # SERL_ROS_TD3_KERNEL, read by the learner's TD3: a wrong one stops every node at start
         except ConfigError as e:
             self.get_logger().fatal(f"bad parameter: {e}")
             raise SystemExit(2)
