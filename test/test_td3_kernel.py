@@ -66,7 +66,8 @@ def _run_both(py: TD3, cpp: TD3, batches) -> int:
     return policy_steps
 
 
-@pytest.mark.parametrize("hidden,delay,max_action", [((256, 256), 2, 1.0), ((32,), 3, 2.5), ((24, 16, 8), 1, 0.4)])
+@pytest.mark.parametrize("hidden,delay,max_action", [((256, 256), 2, 1.0), ((32,), 3, 2.5), ((24, 16, 8), 1, 0.4),
+                                                      ((8, 8, 8, 8, 8), 2, 1.0)])  # (each layer's buffers its own)
 def test_compiled_update_equals_the_python_update_to_the_bit(built, monkeypatch, hidden, delay, max_action):
     cfg = TD3Config(hidden=hidden, policy_delay=delay)
     py, cpp = _agent(monkeypatch, "python", cfg, max_action=max_action), _agent(monkeypatch, "cpp", cfg, max_action=max_action)

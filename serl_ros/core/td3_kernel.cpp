@@ -11,24 +11,23 @@
 using at::Tensor;
 using TL = std::vector<Tensor>;
 
+// What each workspace buffer holds, per layer: the target actor's and the target critics' layer outputs, the
+// critics' outputs, their input gradients and weight gradients, the actor's and Q1's outputs, Q1's input
+// gradients, the actor's weight gradients and input gradients.
+enum Kind { ATH, TQH, QH, GC, GW, AH, QA, GA, GAW, GAX, N_KINDS };
+constexpr size_t MAX_LAYERS = 64;
+
 struct Workspace {
-  std::vector<Tensor> bufs;
-  Tensor& get(size_t i, at::IntArrayRef sizes, const Tensor& like) {
-    if (bufs.size() <= i) bufs.resize(i + 1);
-    Tensor& t = bufs[i];
+  std::vector<Tensor> bufs = std::vector<Tensor>(N_KINDS * MAX_LAYERS);
+  // kind k of layer i, (re)made when its shape, dtype or device changed
+  Tensor& get(Kind k, size_t i, at::IntArrayRef sizes, const Tensor& like) {
+    TORCH_CHECK(i < MAX_LAYERS, "TD3 kernel: networks of more than ", MAX_LAYERS, " layers are not supported");
+    Tensor& t = bufs[k * MAX_LAYERS + i];
     if (!t.defined() || t.sizes() != sizes || t.dtype() != like.dtype() || t.device() != like.device())
       t = at::empty(sizes, like.options());
     return t;
   }
 };
-
-enum Buf { ATH0, ATH1, ATH2, ATH3, TQH0, TQH1, TQH2, TQH3, QH0, QH1, QH2, QH3, GC0, GC1, GC2, GC3, GW0, GW1, GW2, GW3,
-           AH0 = 40, QA0 = 50, GA0 = 60, GAW0 = 70, GAX0 = 80 };
-
-static Tensor relu_bw(Workspace& ws, size_t k, const Tensor& g, const Tensor& out) {
-  Tensor& r = ws.get(k, out.sizes(), out);
-  return at::threshold_backward_out(r, g, out, 0.0);
-}
 
 // Adam's step counters += 1, what core/adam.py's `torch._foreach_add_(steps, 1)` does to the float32
 // counters, without its per-tensor scalar conversions (about 20 us a step; the same float addition).
@@ -56,7 +55,7 @@ std::vector<Tensor> td3_update(Workspace& ws, Tensor obs, Tensor act, Tensor rew
   Tensor x = next_obs;
   for (size_t i = 0; i < nA; ++i) {
     const Tensor& w = At[2 * i];
-    Tensor& o = ws.get(ATH0 + i, {n, w.size(0)}, obs);
+    Tensor& o = ws.get(ATH, i, {n, w.size(0)}, obs);
     x = at::addmm_out(o, At[2 * i + 1], x, w.t());
     if (i + 1 < nA) x.relu_();
   }
@@ -65,7 +64,7 @@ std::vector<Tensor> td3_update(Workspace& ws, Tensor obs, Tensor act, Tensor rew
   x = san.expand({2, san.size(0), san.size(1)});
   for (size_t i = 0; i < L; ++i) {
     Tensor wv = lin_view(TW[i]);
-    Tensor& o = ws.get(TQH0 + i, {2, n, wv.size(2)}, obs);
+    Tensor& o = ws.get(TQH, i, {2, n, wv.size(2)}, obs);
     x = at::baddbmm_out(o, Tb[i], x, wv);
     if (i + 1 < L) x.relu_();
   }
@@ -78,7 +77,7 @@ std::vector<Tensor> td3_update(Workspace& ws, Tensor obs, Tensor act, Tensor rew
   x = acts[0];
   for (size_t i = 0; i < L; ++i) {
     Tensor wv = lin_view(W[i]);
-    Tensor& o = ws.get(QH0 + i, {2, n, wv.size(2)}, obs);
+    Tensor& o = ws.get(QH, i, {2, n, wv.size(2)}, obs);
     x = at::baddbmm_out(o, b[i], x, wv);
     if (i + 1 < L) { x.relu_(); acts.push_back(x); }
   }
@@ -90,13 +89,13 @@ std::vector<Tensor> td3_update(Workspace& ws, Tensor obs, Tensor act, Tensor rew
     Tensor dx;
     if (W[i].size(-1) == 1) {
       grads[i] = at::bmm(g.transpose(1, 2), acts[i]).view(W[i].sizes());
-      Tensor& o = ws.get(GC0 + i, {2, n, W[i].size(1)}, obs);
+      Tensor& o = ws.get(GC, i, {2, n, W[i].size(1)}, obs);
       dx = at::mul_out(o, g, W[i].transpose(1, 2));
     } else {
-      Tensor& gw = ws.get(GW0 + i, W[i].sizes(), obs);
+      Tensor& gw = ws.get(GW, i, W[i].sizes(), obs);
       grads[i] = at::bmm_out(gw, acts[i].transpose(1, 2), g);
       if (i > 0) {
-        Tensor& o = ws.get(GC0 + i, {2, n, W[i].size(1)}, obs);
+        Tensor& o = ws.get(GC, i, {2, n, W[i].size(1)}, obs);
         dx = at::bmm_out(o, g, W[i].transpose(1, 2));
       }
     }
@@ -113,7 +112,7 @@ std::vector<Tensor> td3_update(Workspace& ws, Tensor obs, Tensor act, Tensor rew
   x = obs;
   for (size_t i = 0; i < nA; ++i) {
     const Tensor& w = A[2 * i];
-    Tensor& o = ws.get(AH0 + i, {n, w.size(0)}, obs);
+    Tensor& o = ws.get(AH, i, {n, w.size(0)}, obs);
     x = at::addmm_out(o, A[2 * i + 1], x, w.t());
     if (i + 1 < nA) { x.relu_(); aacts.push_back(x); }
   }
@@ -124,7 +123,7 @@ std::vector<Tensor> td3_update(Workspace& ws, Tensor obs, Tensor act, Tensor rew
   TL qa;
   x = saa;
   for (size_t i = 0; i < L; ++i) {
-    Tensor& o = ws.get(QA0 + i, {n, W[i].size(2)}, obs);
+    Tensor& o = ws.get(QA, i, {n, W[i].size(2)}, obs);
     x = at::addmm_out(o, b[i][0], x, W[i][0]);
     if (i + 1 < L) { x.relu_(); qa.push_back(x); }
   }
@@ -133,11 +132,11 @@ std::vector<Tensor> td3_update(Workspace& ws, Tensor obs, Tensor act, Tensor rew
     ga = (W[0][0].slice(0, skip).t() * dq).repeat({x.size(0), 1});
   } else {
     Tensor gl = (W[L - 1][0].t() * dq).expand({x.size(0), -1});
-    Tensor& o = ws.get(GA0 + L - 1, qa[L - 2].sizes(), obs);
+    Tensor& o = ws.get(GA, L - 1, qa[L - 2].sizes(), obs);
     ga = at::threshold_backward_out(o, gl, qa[L - 2], 0.0);
     for (int64_t i = (int64_t)L - 2; i >= 0; --i) {
       Tensor wt = (i ? W[i][0] : W[0][0].slice(0, skip)).t();
-      Tensor& o2 = ws.get(GA0 + i, {n, wt.size(1)}, obs);
+      Tensor& o2 = ws.get(GA, i, {n, wt.size(1)}, obs);
       ga = at::mm_out(o2, ga, wt);
       if (i > 0) ga = at::threshold_backward_out(ga, ga, qa[i - 1], 0.0);
     }
@@ -150,12 +149,12 @@ std::vector<Tensor> td3_update(Workspace& ws, Tensor obs, Tensor act, Tensor rew
     if (i == 0) {
       agr[0] = aacts[0].t().mm(ga).t().contiguous();
     } else {
-      Tensor& gw = ws.get(GAW0 + i, w.sizes(), obs);
+      Tensor& gw = ws.get(GAW, i, w.sizes(), obs);
       agr[2 * i] = at::mm_out(gw, ga.t(), aacts[i]);
     }
     agr[2 * i + 1] = ga.sum(0);
     if (i > 0) {
-      Tensor& o = ws.get(GAX0 + i, {n, w.size(1)}, obs);
+      Tensor& o = ws.get(GAX, i, {n, w.size(1)}, obs);
       ga = at::mm_out(o, ga, w);
       ga = at::threshold_backward_out(ga, ga, aacts[i], 0.0);
     }
