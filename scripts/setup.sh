@@ -15,8 +15,8 @@
 #              build/serl_ros and install/serl_ros, so deleted files do not linger in install/.
 #   4. kernel: the compiled TD3 update (serl_ros/core/kernel.py, `python -m serl_ros.core.kernel`), built
 #              into build/serl_ros_kernels (SERL_ROS_KERNEL_DIR, exported for the caller; set it to build
-#              elsewhere) when its source or the requirements changed or the built file is gone (about
-#              40 s, once); skipped with SERL_ROS_TD3_KERNEL=python.
+#              elsewhere) when its source or the requirements changed or the built file is gone (35-50 s,
+#              once); skipped with SERL_ROS_TD3_KERNEL=python.
 #              A machine without a C++ compiler gets a warning, not an error: TD3 then runs its Python
 #              update (the same numbers, 8–15 % slower per update).
 #   5. env:    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless already set (going multi-machine is an
