@@ -26,6 +26,7 @@ import importlib.machinery
 import importlib.util
 import logging
 import os
+import shutil
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -72,9 +73,9 @@ def _import(path: Path):
     return module
 
 
-def load(build: bool = True):
-    """The kernel's module, built first if ``build`` and it is not there. Raises RuntimeError with the reason
-    (no source, no compiler, no ninja, a failed build) when it cannot be had."""
+def load():
+    """The kernel's module, built first if it is not there. Raises RuntimeError with the reason (no source, no
+    compiler, no ninja, a failed build) when it cannot be had."""
     if "module" in _cache:
         return _cache["module"]
     if not SOURCE.is_file():
@@ -85,8 +86,6 @@ def load(build: bool = True):
     with open(out / "serl_ros.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # released if this process dies, unlike cpp_extension's own baton
         if not so.is_file():
-            if not build:
-                raise RuntimeError(f"the TD3 kernel is not built ({so} missing): python -m serl_ros.core.kernel builds it")
             _build(out)
         try:
             module = _import(so)
@@ -103,7 +102,7 @@ def _build(out: Path) -> None:
     except RuntimeError:
         raise RuntimeError("building the TD3 kernel needs ninja (pip install ninja; requirements.txt has it)") from None
     cxx = os.environ.get("CXX", "c++")
-    if not any((Path(d) / cxx).is_file() for d in os.environ.get("PATH", "").split(os.pathsep)) and not Path(cxx).is_file():
+    if shutil.which(cxx) is None:
         raise RuntimeError(f"building the TD3 kernel needs a C++ compiler ({cxx!r} is not on PATH; install g++ or set CXX)")
     (out / "lock").unlink(missing_ok=True)  # a baton left by a build that was killed (we hold the flock)
     _log.warning("building the TD3 update kernel into %s (once, about 40 s)", out)
