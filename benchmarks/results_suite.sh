@@ -49,6 +49,8 @@ if [[ $part == timing-fair ]]; then
   "${suite[@]}" "$out/timing-fair" --envs Hopper-v5 HalfCheetah-v5 Walker2d-v5 Ant-v5 AntMaze_UMaze-v5 \
     --variants td3 serl_os_ef --seeds 0 --frames 100000 \
     --set learning_starts=1000 --set test_every=100000 --set test_episodes=1 --jobs 2 --every 300
+  # the floor GO's arithmetic puts under goal 4 (measures this machine's GEMM peak: the runs are over by now)
+  python benchmarks/timing_floor.py "$out/timing-fair" | tee "$out/timing-fair/floor.md"
 fi
 if [[ $part == memg || $part == all ]]; then
   # Table XI: the microgrid at 24,000 frames (1,000 training days), profile from $SERL_ROS_MEMG_CSV
