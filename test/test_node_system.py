@@ -265,7 +265,8 @@ def test_silent_node_is_reported_and_a_late_duplicate_is_ignored(reference, tmp_
     _, expected = reference
     # worker_timeout (6 s) above heartbeat_timeout (2 s) plus the coordinator's 1 s tick: the run waits on the
     # stopped worker's job until both reports are out (with 2 s each, the run could end first: see below)
-    params = params_file(tmp_path / "params.yaml", heartbeat_timeout=2.0, worker_timeout=6.0, job_retry=2.0)
+    params = params_file(tmp_path / "params.yaml", heartbeat_timeout=2.0, worker_timeout=6.0, job_retry=2.0,
+                         heartbeat_period=0.5)
     ns = f"/stall_{os.getpid()}"
     pids = tmp_path / "workers.pid"
     ctx = rclpy.Context()
@@ -301,16 +302,22 @@ def test_silent_node_is_reported_and_a_late_duplicate_is_ignored(reference, tmp_
     replay = node.create_publisher(Float32MultiArray, f"{ns}/rollouts", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     # the worker is stopped while a job of generation 3 is in its hands (it drops its first one on arrival,
     # SERL_ROS_LOSE), so the run cannot end before the reports: a stop after a row could find it idle, and
-    # the rest of the run (about 1.5 s) be shorter than the supervision's 2 s
-    lose = drop_first_job("rollout_worker_2", 3)
+    # the rest of the run (about 1.5 s) be shorter than the supervision's 2 s. It drops its first jobs of
+    # generation 2 too, so that generation waits job_retry (2 s) for them: on a fast machine generations 1 and
+    # 2 took a fraction of a second, over before this probe had matched the workers' writers, and it heard
+    # no rollouts message to replay, or no heartbeat of rollout_worker_2 (seen: 2 runs of 9)
+    lose = ",".join([drop_first_job("rollout_worker_2", 2), drop_first_job("rollout_worker_2", 3)])
     proc = start_system(params, tmp_path / "run", 2, "strict", ns, worker_pids=pids, env_extra={"SERL_ROS_LOSE": lose})
     log = tmp_path / "run.logs" / "rollout_worker_2.log"
     try:
         deadline = time.time() + 60
-        while time.time() < deadline and not (log.exists() and "lost the first jobs message" in log.read_text(errors="replace")):
+        lost3 = "lost the first jobs message with job_id=g3-"
+        while time.time() < deadline and not (log.exists() and lost3 in log.read_text(errors="replace")):
             ex.spin_once(timeout_sec=0.05)
-        if seen["first_rollout"] is None or "lost the first jobs message" not in log.read_text(errors="replace"):
+        if lost3 not in log.read_text(errors="replace"):
             pytest.fail(f"rollout_worker_2 got no job of generation 3 within 60 s:\n{proc.out_path.read_text(errors='replace')[-3000:]}")
+        if seen["first_rollout"] is None:
+            pytest.fail("the probe heard no rollouts message before generation 3 (nothing to replay)")
         victim = int(pids.read_text().split()[1])
         os.kill(victim, signal.SIGSTOP)
         stopped_at[0] = time.monotonic()
