@@ -474,12 +474,16 @@ class Injector:
         st = SCHEMAS["status"]
         self.node.create_subscription(String, st.full_name(ns), self.on_status, st.qos_profile())
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diag, SCHEMAS["diagnostics"].qos_profile())
+        from std_srvs.srv import Trigger
+
+        # made now, so that they have found the coordinator's services by the time the run is running
+        self.clients = {s: self.node.create_client(Trigger, SCHEMAS[s].full_name(ns)) for s in ("srv_pause", "srv_resume")}
 
     def call(self, service: str) -> None:
         """Call one of the coordinator's std_srvs/Trigger services (by schema name) and wait for the answer."""
         from std_srvs.srv import Trigger
 
-        client = self.node.create_client(Trigger, SCHEMAS[service].full_name(self.ns))
+        client = self.clients.get(service) or self.node.create_client(Trigger, SCHEMAS[service].full_name(self.ns))
         if not client.wait_for_service(timeout_sec=30.0):
             pytest.fail(f"no {client.srv_name} service")
         future = client.call_async(Trigger.Request())
@@ -581,15 +585,25 @@ def bad_run(tmp_path_factory):
         inj.spin_until(lambda: inj.status.get("state") == "running" or proc.poll() is not None, 90.0)
         if inj.status.get("state") != "running":
             pytest.fail(f"no 'running' status (status {inj.status}, exit {proc.poll()}):\n{tail()}")
+
+        def pause() -> None:  # the run stops between generations
+            inj.call("srv_pause")
+            if not inj.spin_until(lambda: inj.status.get("state") == "paused", 30.0):
+                pytest.fail(f"the run did not pause (status {inj.status}):\n{tail()}")
+
+        # held at once: on a fast machine the whole run (9 generations) took about 3 s, less than matching this
+        # node's publishers can take, and was over before the pause came (seen on an AMD EPYC of family 26)
+        pause()
         # (if a node never subscribes, go on after 15 s: the cases of that node fail, not the whole test)
         res["timeline"]["unmatched"] = [] if inj.spin_until(lambda: not inj.matched(), 15.0, 0.2) else inj.matched()
         inj.spin_until(lambda: False, 0.5)  # let the other side match our publishers too
-        inj.spin_until(lambda: inj.status.get("generation", 0) >= STALE_AFTER or proc.poll() is not None, 30.0)
-        if inj.status.get("generation", 0) < STALE_AFTER:
-            pytest.fail(f"the run never passed generation {STALE_AFTER} (status {inj.status}):\n{tail()}")
-        inj.call("srv_pause")
-        if not inj.spin_until(lambda: inj.status.get("state") == "paused", 30.0):
-            pytest.fail(f"the run did not pause (status {inj.status}):\n{tail()}")
+        while inj.status.get("generation", 0) < STALE_AFTER:  # then on to STALE_AFTER, a generation or two at a time
+            g = inj.status.get("generation", 0)
+            inj.call("srv_resume")
+            inj.spin_until(lambda: inj.status.get("generation", 0) > g or proc.poll() is not None, 30.0)
+            if inj.status.get("generation", 0) <= g:
+                pytest.fail(f"the run did not go on past generation {g} (status {inj.status}):\n{tail()}")
+            pause()
         res["timeline"]["malformed_at_generation"] = inj.status.get("generation")
         res["timeline"]["warned_before"] = sorted(inj.warnings)
         sent_on: Counter = Counter()

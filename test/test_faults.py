@@ -301,8 +301,11 @@ def test_a_coordinator_of_another_run_is_ignored_and_one_that_resumed_this_run_i
 
 class Peer:
     """An rclpy node of another process on the run's domain and namespace: it reads `status` and can publish on
-    `topics` and `/diagnostics`. `start()` waits until the run is past generation 1 and every subscription of
-    the run to those topics has matched it (volatile topics: nothing it sends then is lost)."""
+    `topics` and `/diagnostics`. `start()` waits until the run is past generation 1, pauses it (the operator's
+    `pause` service: the run is held between generations) and waits until every subscription of the run to
+    those topics has matched it (volatile topics: nothing it sends then is lost); `release()` resumes it once
+    the nodes have logged what the test sent. Without the pause, on a fast machine TINY's whole run (about
+    1.5 s) could end before the peer had matched or its messages were read (seen on an AMD EPYC of family 26)."""
 
     def __init__(self, ns: str, topics: tuple[str, ...]):
         import json
@@ -326,15 +329,37 @@ class Peer:
         self.pub = {t: self.node.create_publisher(self.schemas[t].ros_type(), self.schemas[t].full_name(ns),
                                                   self.schemas[t].qos_profile()) for t in topics}
         self.diag = self.node.create_publisher(DiagnosticArray, "/diagnostics", self.schemas["diagnostics"].qos_profile())
+        from std_srvs.srv import Trigger
+
+        # made now, so that they have found the coordinator's services by the time the run is running
+        self.srv = {s: self.node.create_client(Trigger, self.schemas[f"srv_{s}"].full_name(ns)) for s in ("pause", "resume")}
+
+    def call(self, service: str) -> None:
+        from nodesys import spin_until
+
+        client = self.srv[service]
+        assert client.wait_for_service(timeout_sec=60.0), f"no {client.srv_name} service"
+        future = client.call_async(client.srv_type.Request())
+        assert spin_until(self.ex, future.done, 30.0) and future.result().success, f"{client.srv_name} failed"
 
     def start(self) -> None:
         from nodesys import spin_until
 
         assert spin_until(self.ex, lambda: self.status.get("state") == "running" and self.status.get("generation", 0) >= 1,
                           120.0), self.status
+        self.call("pause")
+        assert spin_until(self.ex, lambda: self.status.get("state") == "paused", 60.0), self.status
         assert spin_until(self.ex, lambda: all(
             p.get_subscription_count() >= len(self.node.get_subscriptions_info_by_topic(p.topic_name)) > 0
             for p in [*self.pub.values(), self.diag]), 30.0)
+
+    def release(self, logs: dict[Path, list[str]]) -> None:
+        """Resume the run once each log names each of its texts (at most 60 s: the test's asserts then say what is missing)."""
+        from nodesys import spin_until
+
+        spin_until(self.ex, lambda: all(p.exists() and all(t in p.read_text(errors="replace") for t in texts)
+                                        for p, texts in logs.items()), 60.0, 0.1)
+        self.call("resume")
 
     def spin(self, seconds: float) -> None:
         from nodesys import spin_until
@@ -388,6 +413,7 @@ def test_a_hostile_peer_without_the_key_steers_nothing(reference, tmp_path):
         for _ in range(3):
             peer.diag.publish(DiagnosticArray(status=[fake]))
             peer.spin(0.3)
+        peer.release({run / f"{n}.log": ["unsigned"] for n in ("evolution", "learner", "experience_filter")})
         out = finish(proc, timeout=240)
     finally:
         peer.close()
@@ -421,6 +447,7 @@ def test_a_command_naming_a_path_outside_the_run_is_refused_whoever_signed_it(re
                                                           "checkpoint_dir": str(evil / "x"), "id": "b-1"})
         RunKey.from_hex(key).sign_msg(cmd)
         peer.pub["control"].publish(cmd)
+        peer.release({run / f"{n}.log": ["refused the path"] for n in ("evolution", "learner")})
         out = finish(proc, timeout=240)
     finally:
         peer.close()
