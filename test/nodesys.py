@@ -76,3 +76,24 @@ def spin_until(executor, predicate, timeout: float, poll: float = 0.05) -> bool:
         if time.monotonic() > deadline:
             return False
         executor.spin_once(timeout_sec=poll)
+
+
+def trigger_clients(node, ns: str, schemas: dict, services: tuple[str, ...] = ("srv_pause", "srv_resume")) -> dict:
+    """std_srvs/Trigger clients of the coordinator's services (by schema name), made before they are needed:
+    a client made at the moment of the call can take longer to find its service than a short run lasts."""
+    from std_srvs.srv import Trigger
+
+    return {s: node.create_client(Trigger, schemas[s].full_name(ns)) for s in services}
+
+
+def call_trigger(executor, client, timeout: float = 30.0) -> str:
+    """Call a Trigger service through `client` and spin `executor` until it answers: its message. Fails the
+    test when the service is not found or does not answer success."""
+    import pytest
+
+    if not client.wait_for_service(timeout_sec=timeout):
+        pytest.fail(f"no {client.srv_name} service")
+    future = client.call_async(client.srv_type.Request())
+    if not spin_until(executor, future.done, timeout) or not future.result().success:
+        pytest.fail(f"{client.srv_name} did not answer success")
+    return future.result().message

@@ -52,7 +52,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension, String  # noqa: E402
 
-from nodesys import run_report, spin_until, params_text, stop_process_group  # noqa: E402
+from nodesys import call_trigger, params_text, run_report, spin_until, stop_process_group, trigger_clients  # noqa: E402
 from serl_ros import codec  # noqa: E402
 from serl_ros.core.config import load_config  # noqa: E402
 from serl_ros.core.loop import shapes_for  # noqa: E402
@@ -474,21 +474,11 @@ class Injector:
         st = SCHEMAS["status"]
         self.node.create_subscription(String, st.full_name(ns), self.on_status, st.qos_profile())
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self.on_diag, SCHEMAS["diagnostics"].qos_profile())
-        from std_srvs.srv import Trigger
-
-        # made now, so that they have found the coordinator's services by the time the run is running
-        self.clients = {s: self.node.create_client(Trigger, SCHEMAS[s].full_name(ns)) for s in ("srv_pause", "srv_resume")}
+        self.clients = trigger_clients(self.node, ns, SCHEMAS)
 
     def call(self, service: str) -> None:
-        """Call one of the coordinator's std_srvs/Trigger services (by schema name) and wait for the answer."""
-        from std_srvs.srv import Trigger
-
-        client = self.clients.get(service) or self.node.create_client(Trigger, SCHEMAS[service].full_name(self.ns))
-        if not client.wait_for_service(timeout_sec=30.0):
-            pytest.fail(f"no {client.srv_name} service")
-        future = client.call_async(Trigger.Request())
-        if not self.spin_until(future.done, 30.0) or not future.result().success:
-            pytest.fail(f"{client.srv_name} did not answer success")
+        """Call the coordinator's `srv_pause` or `srv_resume` and wait for the answer."""
+        call_trigger(self.executor, self.clients[service])
 
     def on_status(self, msg: String) -> None:
         self.status = codec.decode_json(SCHEMAS["status"], msg)

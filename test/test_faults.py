@@ -329,25 +329,22 @@ class Peer:
         self.pub = {t: self.node.create_publisher(self.schemas[t].ros_type(), self.schemas[t].full_name(ns),
                                                   self.schemas[t].qos_profile()) for t in topics}
         self.diag = self.node.create_publisher(DiagnosticArray, "/diagnostics", self.schemas["diagnostics"].qos_profile())
-        from std_srvs.srv import Trigger
+        from nodesys import trigger_clients
 
-        # made now, so that they have found the coordinator's services by the time the run is running
-        self.srv = {s: self.node.create_client(Trigger, self.schemas[f"srv_{s}"].full_name(ns)) for s in ("pause", "resume")}
+        self.srv = trigger_clients(self.node, ns, self.schemas)
 
     def call(self, service: str) -> None:
-        from nodesys import spin_until
+        """Call the coordinator's `srv_pause` or `srv_resume` and wait for the answer."""
+        from nodesys import call_trigger
 
-        client = self.srv[service]
-        assert client.wait_for_service(timeout_sec=60.0), f"no {client.srv_name} service"
-        future = client.call_async(client.srv_type.Request())
-        assert spin_until(self.ex, future.done, 30.0) and future.result().success, f"{client.srv_name} failed"
+        call_trigger(self.ex, self.srv[service])
 
     def start(self) -> None:
         from nodesys import spin_until
 
         assert spin_until(self.ex, lambda: self.status.get("state") == "running" and self.status.get("generation", 0) >= 1,
                           120.0), self.status
-        self.call("pause")
+        self.call("srv_pause")
         assert spin_until(self.ex, lambda: self.status.get("state") == "paused", 60.0), self.status
         assert spin_until(self.ex, lambda: all(
             p.get_subscription_count() >= len(self.node.get_subscriptions_info_by_topic(p.topic_name)) > 0
@@ -359,7 +356,7 @@ class Peer:
 
         spin_until(self.ex, lambda: all(p.exists() and all(t in p.read_text(errors="replace") for t in texts)
                                         for p, texts in logs.items()), 60.0, 0.1)
-        self.call("resume")
+        self.call("srv_resume")
 
     def spin(self, seconds: float) -> None:
         from nodesys import spin_until
